@@ -1,0 +1,21 @@
+"""Error and warning types raised for bad or degenerate input."""
+
+from __future__ import annotations
+
+
+class InputError(ValueError):
+    """Invalid input: the message names the field at fault and how to fix it."""
+
+    def __init__(self, field: str, problem: str, fix: str) -> None:
+        self.field = field
+        self.problem = problem
+        self.fix = fix
+        super().__init__(f"{field}: {problem}. Fix: {fix}")
+
+
+class DegenerateInputWarning(UserWarning):
+    """Valid input for which the result is trivial or partly undetermined."""
+
+
+class ConvergenceWarning(UserWarning):
+    """An iterative step stopped before its tolerance; the result was repaired or replaced."""

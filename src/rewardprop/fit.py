@@ -1,0 +1,362 @@
+"""Learning the edge energy f_theta from the labelled nodes (TRAIN's graph training step).
+
+Among the training labels, each node predicts its own reward from its k nearest labelled
+neighbours, leaving itself out: ``xi_l = sum_k W_lk r_k``. We minimise
+``H = 1/(2|L|) sum_l (xi_l - r_l)^2`` over theta.
+
+The leave-one-out loss has a degenerate optimum (theta -> infinity: every row one-hot, the
+gradient vanishes). So the fit (1) starts from a per-factor length scale (mean squared factor
+distance of random pairs), (2) searches one global scale on a log grid, (3) runs L-BFGS-B on
+log theta inside a box of +-3 around the current point, (4) re-runs the neighbour search after
+theta moves, for a few rounds, and (5) keeps the round with the best held-out MSE.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+import numpy.typing as npt
+from scipy.optimize import minimize
+
+from rewardprop.graph.edges import (
+    Energy,
+    MLPEnergy,
+    edge_energies,
+    factor_sq_distances,
+    linear_energy,
+    row_chunks,
+    softmax_neg,
+    top_k_by_energy,
+)
+from rewardprop.graph.features import FeatureLayout
+from rewardprop.graph.neighbours import knn
+from rewardprop.seeding import make_rng
+
+F64 = npt.NDArray[np.float64]
+I64 = npt.NDArray[np.int64]
+#: cached (n, k, F) distances above this many bytes are recomputed per evaluation instead
+CACHE_BYTES = 256 * 2**20
+SCALE_GRID = np.logspace(-1.0, 4.0, 21)
+
+
+@dataclass
+class FitResult:
+    """Outcome of the graph training."""
+
+    theta: F64
+    energy: Energy
+    val_mse: float | None
+    train_loss: float
+    mean_max_weight: float
+    n_evaluations: int
+    history: list[dict[str, float]] = field(default_factory=list)
+    mlp: MLPEnergy | None = None
+
+
+def scale_columns(X: np.ndarray, theta: F64, owner: I64) -> npt.NDArray[np.float32]:
+    """Features multiplied by sqrt(theta) of their factor: squared L2 there is the energy."""
+    w = np.sqrt(np.maximum(theta, 0.0))[owner].astype(np.float32)
+    out: npt.NDArray[np.float32] = np.asarray(X, dtype=np.float32) * w
+    return out
+
+
+def initial_theta(layout: FeatureLayout, p: float) -> F64:
+    """theta_f = 1 / (F * E[rho_f^2]) for standardised features, so each factor starts on one scale.
+
+    For p = 2 the mean squared distance of two rows of standardised columns is exactly twice the
+    factor's width; for other p the width enters as ``width**(2/p)``. Depending on no sample,
+    the start (and so the fit) is the same under any reordering of the data.
+    """
+    widths = np.diff(np.r_[layout.factor_starts, layout.n_features]).astype(np.float64)
+    power = 0.0 if p == float("inf") else 2.0 / p
+    out: F64 = 1.0 / (layout.n_factors * 2.0 * widths**power)
+    return out
+
+
+class LeaveOneOut:
+    """The leave-one-out loss H and its analytic gradient on a fixed neighbour set."""
+
+    def __init__(
+        self,
+        X: np.ndarray,
+        r: F64,
+        queries: I64,
+        neighbours: I64,
+        layout: FeatureLayout,
+        p: float,
+    ) -> None:
+        self.X = X
+        self.r = r
+        self.queries = queries
+        self.neighbours = neighbours
+        self.starts = layout.factor_starts
+        self.p = p
+        self.n_evaluations = 0
+        nq, k = neighbours.shape
+        self.chunks = row_chunks(nq, k, X.shape[1])
+        self.cache: list[F64] | None = None
+        if nq * k * layout.n_factors * 8 <= CACHE_BYTES:
+            self.cache = [self._rho_sq(sl) for sl in self.chunks]
+
+    def _rho_sq(self, sl: slice) -> F64:
+        return factor_sq_distances(
+            self.X[self.queries[sl]], self.X, self.neighbours[sl], self.starts, self.p
+        )
+
+    def rho_sq_chunks(self) -> list[tuple[slice, F64]]:
+        if self.cache is not None:
+            return list(zip(self.chunks, self.cache, strict=True))
+        return [(sl, self._rho_sq(sl)) for sl in self.chunks]
+
+    def loss_grad(self, log_theta: F64) -> tuple[float, F64]:
+        theta = np.exp(log_theta)
+        self.n_evaluations += 1
+        total = 0.0
+        grad = np.zeros_like(theta)
+        nq = self.queries.shape[0]
+        for sl, rho_sq in self.rho_sq_chunks():
+            w = softmax_neg(rho_sq @ theta)
+            r_nb = self.r[self.neighbours[sl]]
+            xi = np.einsum("ij,ij->i", w, r_nb)
+            err = xi - self.r[self.queries[sl]]
+            total += 0.5 * float(err @ err)
+            # d xi / d theta_f = -sum_k w_k (r_k - xi) rho_kf^2
+            coef = err[:, None] * w * (r_nb - xi[:, None])
+            grad -= np.einsum("ij,ijf->f", coef, rho_sq)
+        return total / nq, grad * theta / nq
+
+    def max_weight(self, theta: F64) -> float:
+        vals = [softmax_neg(rho @ theta).max(axis=1) for _, rho in self.rho_sq_chunks()]
+        return float(np.concatenate(vals).mean())
+
+
+def _predict_from(
+    Xq: np.ndarray,
+    Xb: np.ndarray,
+    rb: F64,
+    layout: FeatureLayout,
+    p: float,
+    k: int,
+    energy: Energy,
+    theta: F64,
+    n_candidates: int,
+    backend: Any,
+    device: str,
+    seed: int,
+) -> F64:
+    """Inductive prediction: softmax-weighted mean of the k lowest-energy base points."""
+    kc = min(n_candidates, Xb.shape[0])
+    res = knn(
+        scale_columns(Xb, theta, layout.owner),
+        kc,
+        queries=scale_columns(Xq, theta, layout.owner),
+        backend=backend,
+        device=device,
+        seed=seed,
+    )
+    e = edge_energies(Xq, Xb, res.indices, layout.factor_starts, p, energy)
+    e, nb = top_k_by_energy(e, res.indices, min(k, kc))
+    out: F64 = np.einsum("ij,ij->i", softmax_neg(e), rb[nb])
+    return out
+
+
+def fit_linear(
+    X_train: np.ndarray,
+    r_train: F64,
+    X_val: np.ndarray | None,
+    r_val: F64 | None,
+    layout: FeatureLayout,
+    p: float,
+    k: int,
+    *,
+    rounds: int = 3,
+    max_queries: int | None = 20_000,
+    max_iter: int = 60,
+    backend: Any = "auto",
+    device: str = "cpu",
+    seed: int = 0,
+    progress: Callable[[str], None] | None = None,
+) -> FitResult:
+    """Fit theta of the linear energy on training labels; early stopping on validation labels."""
+    n = X_train.shape[0]
+    mu, sd = float(r_train.mean()), float(r_train.std())
+    sd = sd if sd > 0 else 1.0
+    r = (r_train - mu) / sd
+    rv = None if r_val is None else (r_val - mu) / sd
+    k_train = min(k, n - 1)
+    n_cand = k_train if p == 2.0 else min(2 * k_train, n - 1)
+    rng = make_rng(seed)
+    queries = np.arange(n, dtype=np.int64)
+    if max_queries is not None and n > max_queries:
+        queries = np.sort(rng.choice(n, max_queries, replace=False)).astype(np.int64)
+    theta = initial_theta(layout, p)
+    history: list[dict[str, float]] = []
+    n_eval = 0
+
+    def neighbours_for(th: F64) -> I64:
+        res = knn(
+            scale_columns(X_train, th, layout.owner),
+            n_cand,
+            backend=backend,
+            device=device,
+            seed=seed,
+        )
+        idx = res.indices[queries]
+        e = edge_energies(
+            X_train[queries], X_train, idx, layout.factor_starts, p, linear_energy(th)
+        )
+        return top_k_by_energy(e, idx, k_train)[1]
+
+    def validate(th: F64) -> float | None:
+        if X_val is None or rv is None or len(rv) == 0:
+            return None
+        pred = _predict_from(
+            X_val, X_train, r, layout, p, k, linear_energy(th), th, n_cand, backend, device, seed
+        )
+        return float(np.mean((pred - rv) ** 2)) * sd * sd
+
+    # (1)-(2): one global scale on a grid; the neighbour ranking does not depend on it
+    loo = LeaveOneOut(X_train, r, queries, neighbours_for(theta), layout, p)
+    losses = [loo.loss_grad(np.log(theta * c))[0] for c in SCALE_GRID]
+    theta = theta * SCALE_GRID[int(np.argmin(losses))]
+    n_eval += loo.n_evaluations
+    best_theta, best_val, best_loss = theta.copy(), validate(theta), float(min(losses))
+    history.append({"round": 0.0, "train_loss": best_loss, "val_mse": _nan(best_val)})
+    for rnd in range(1, rounds + 1):
+        if progress is not None:
+            progress(f"fit round {rnd}/{rounds}")
+        if rnd > 1:
+            loo = LeaveOneOut(X_train, r, queries, neighbours_for(theta), layout, p)
+        phi0 = np.log(theta)
+        opt = minimize(
+            loo.loss_grad,
+            phi0,
+            jac=True,
+            method="L-BFGS-B",
+            bounds=list(zip(phi0 - 3.0, phi0 + 3.0, strict=True)),
+            options={"maxiter": max_iter},
+        )
+        n_eval += loo.n_evaluations
+        theta = np.exp(opt.x)
+        val = validate(theta)
+        history.append({"round": float(rnd), "train_loss": float(opt.fun), "val_mse": _nan(val)})
+        better = (
+            val < best_val
+            if (val is not None and best_val is not None)
+            else (float(opt.fun) < best_loss)
+        )
+        if better:
+            best_theta, best_val, best_loss = theta.copy(), val, float(opt.fun)
+    final = LeaveOneOut(X_train, r, queries, neighbours_for(best_theta), layout, p)
+    return FitResult(
+        theta=best_theta,
+        energy=linear_energy(best_theta),
+        val_mse=best_val,
+        train_loss=best_loss * sd * sd,
+        mean_max_weight=final.max_weight(best_theta),
+        n_evaluations=n_eval,
+        history=history,
+    )
+
+
+def fit_mlp(
+    linear: FitResult,
+    X_train: np.ndarray,
+    r_train: F64,
+    X_val: np.ndarray | None,
+    r_val: F64 | None,
+    layout: FeatureLayout,
+    p: float,
+    k: int,
+    *,
+    hidden: int = 32,
+    epochs: int = 300,
+    lr: float = 1e-2,
+    max_queries: int = 10_000,
+    backend: Any = "auto",
+    device: str = "cpu",
+    seed: int = 0,
+) -> FitResult:
+    """The MLP energy, started from the fitted linear energy and trained on the same loss.
+
+    Candidates are 2k neighbours in the linear-theta space; the MLP re-weights them. Training
+    stops at the epoch with the best held-out MSE.
+    """
+    import torch
+
+    n = X_train.shape[0]
+    mu, sd = float(r_train.mean()), float(r_train.std())
+    sd = sd if sd > 0 else 1.0
+    r = (r_train - mu) / sd
+    n_cand = min(2 * k, n - 1)
+    theta = linear.theta
+    res = knn(
+        scale_columns(X_train, theta, layout.owner),
+        n_cand,
+        backend=backend,
+        device=device,
+        seed=seed,
+    )
+    queries = np.arange(n)
+    if n > max_queries:
+        queries = np.sort(make_rng(seed).choice(n, max_queries, replace=False))
+    idx = res.indices[queries]
+    rho = torch.as_tensor(
+        factor_sq_distances(X_train[queries], X_train, idx, layout.factor_starts, p)
+    )
+    r_t = torch.as_tensor(r[queries])
+    r_nb = torch.as_tensor(r)[torch.as_tensor(idx)]
+    mlp = MLPEnergy(layout.n_factors, hidden, seed)
+    opt = torch.optim.Adam(mlp.net.parameters(), lr=lr)
+    lin = rho @ torch.as_tensor(theta)
+    for _ in range(200):  # distil the linear energy first, so training starts from it
+        opt.zero_grad()
+        loss = torch.mean((mlp.torch_energy(rho) - lin) ** 2)
+        loss.backward()
+        opt.step()
+    rv = None if r_val is None else (r_val - mu) / sd
+
+    def val_mse() -> float | None:
+        if X_val is None or rv is None or len(rv) == 0:
+            return None
+        pred = _predict_from(
+            X_val, X_train, r, layout, p, n_cand, mlp, theta, n_cand, backend, device, seed
+        )
+        return float(np.mean((pred - rv) ** 2)) * sd * sd
+
+    best_state = {k_: v.clone() for k_, v in mlp.net.state_dict().items()}
+    best_val, best_loss = val_mse(), float("inf")
+    history: list[dict[str, float]] = []
+    for epoch in range(1, epochs + 1):
+        opt.zero_grad()
+        w = torch.softmax(-mlp.torch_energy(rho), dim=1)
+        xi = (w * r_nb).sum(1)
+        loss = 0.5 * torch.mean((xi - r_t) ** 2)
+        loss.backward()
+        opt.step()
+        if epoch % 25 == 0:
+            val = val_mse()
+            history.append({"epoch": float(epoch), "train_loss": float(loss.detach()), "val_mse": _nan(val)})
+            if val is None or best_val is None or val < best_val:
+                best_val, best_loss = val, float(loss.detach())
+                best_state = {k_: v.clone() for k_, v in mlp.net.state_dict().items()}
+    mlp.net.load_state_dict(best_state)
+    with torch.no_grad():
+        mmw = float(torch.softmax(-mlp.torch_energy(rho), dim=1).max(1).values.mean())
+    return FitResult(
+        theta=theta,
+        energy=mlp,
+        val_mse=best_val,
+        train_loss=best_loss * sd * sd,
+        mean_max_weight=mmw,
+        n_evaluations=epochs,
+        history=history,
+        mlp=mlp,
+    )
+
+
+def _nan(x: float | None) -> float:
+    return float("nan") if x is None else float(x)

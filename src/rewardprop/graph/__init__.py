@@ -1,0 +1,1 @@
+"""Graph construction: standardised factor features, neighbour search and edge weights."""

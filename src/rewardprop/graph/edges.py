@@ -1,0 +1,140 @@
+"""Factor distances between node pairs, the edge energy f_theta and softmax edge weights.
+
+For a pair (i, j) the factor distance vector is ``l_ij = [rho(x_i^f, x_j^f)]_f`` with rho a
+p-norm over the factor's standardised features. The linear energy is
+``f_theta(l) = sum_f theta_f * rho_f^2`` (the paper's appendix gradient); the MLP energy is a
+Linear-ReLU-Linear network over ``rho_f^2`` (the authors' public code). Edge weights are
+``W_ij = exp(-f(l_ij)) / sum_j' exp(-f(l_ij'))`` over each node's neighbours, ``W_ii = 0``.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from typing import Any
+
+import numpy as np
+import numpy.typing as npt
+
+from rewardprop.errors import InputError
+
+F64 = npt.NDArray[np.float64]
+NORMS = (1.0, 1.5, 2.0, 2.5, float("inf"))
+#: rows of (n, k, F) distance work done at once, bounding the temporary memory
+CHUNK_ELEMENTS = 8_000_000
+
+Energy = Callable[[F64], F64]
+
+
+def check_norm(p: float | str) -> float:
+    """Parse and validate the norm order p."""
+    value = float("inf") if str(p).lower() in {"inf", "infinity", "max"} else float(p)
+    if value not in NORMS:
+        raise InputError("norm", f"unsupported norm p={p}", "use 1, 1.5, 2, 2.5 or inf")
+    return value
+
+
+def factor_sq_distances(
+    queries: np.ndarray,
+    base: np.ndarray,
+    neighbours: np.ndarray,
+    factor_starts: np.ndarray,
+    p: float,
+) -> F64:
+    """``rho_f(q_i, base[neighbours[i, j]])**2`` for every query i, neighbour j and factor f.
+
+    Returns an (n, k, F) float64 array; callers chunk the rows to bound memory.
+    """
+    q = np.asarray(queries, dtype=np.float64)
+    diff = np.abs(np.asarray(base, dtype=np.float64)[neighbours] - q[:, None, :])
+    if p == 2.0:
+        return np.add.reduceat(diff * diff, factor_starts, axis=2)
+    if p == float("inf"):
+        return np.maximum.reduceat(diff, factor_starts, axis=2) ** 2
+    rho = np.add.reduceat(diff**p, factor_starts, axis=2) ** (1.0 / p)
+    out: F64 = rho * rho
+    return out
+
+
+def row_chunks(n_rows: int, k: int, n_features: int) -> list[slice]:
+    step = max(1, CHUNK_ELEMENTS // max(1, k * n_features))
+    return [slice(a, min(n_rows, a + step)) for a in range(0, n_rows, step)]
+
+
+def softmax_neg(energies: F64) -> F64:
+    """Row softmax of ``-energies`` (stable)."""
+    shifted = energies - energies.min(axis=1, keepdims=True)
+    w = np.exp(-shifted)
+    w /= w.sum(axis=1, keepdims=True)
+    return w
+
+
+def linear_energy(theta: F64) -> Energy:
+    def energy(rho_sq: F64) -> F64:
+        out: F64 = rho_sq @ theta
+        return out
+
+    return energy
+
+
+def edge_energies(
+    queries: np.ndarray,
+    base: np.ndarray,
+    neighbours: np.ndarray,
+    factor_starts: np.ndarray,
+    p: float,
+    energy: Energy,
+) -> F64:
+    """f_theta(l_ij) for each query row and its neighbours, computed in row chunks."""
+    n, k = neighbours.shape
+    out = np.empty((n, k), dtype=np.float64)
+    for sl in row_chunks(n, k, queries.shape[1]):
+        rho_sq = factor_sq_distances(queries[sl], base, neighbours[sl], factor_starts, p)
+        out[sl] = energy(rho_sq)
+    return out
+
+
+def top_k_by_energy(
+    energies: F64, neighbours: np.ndarray, k: int
+) -> tuple[F64, npt.NDArray[np.int64]]:
+    """Keep the k lowest-energy candidates of each row (ties broken by candidate order)."""
+    if energies.shape[1] == k:
+        return energies, neighbours.astype(np.int64, copy=False)
+    order = np.argsort(energies, axis=1, kind="stable")[:, :k]
+    return (
+        np.take_along_axis(energies, order, axis=1),
+        np.take_along_axis(neighbours, order, axis=1).astype(np.int64),
+    )
+
+
+class MLPEnergy:
+    """f(l) = Linear-ReLU-Linear over the factor distances ``rho_f^2`` (torch, float64)."""
+
+    def __init__(self, n_factors: int, hidden: int = 32, seed: int = 0) -> None:
+        import torch
+
+        gen = torch.Generator().manual_seed(seed)
+        self.n_factors = n_factors
+        self.net = torch.nn.Sequential(
+            torch.nn.Linear(n_factors, hidden, dtype=torch.float64),
+            torch.nn.ReLU(),
+            torch.nn.Linear(hidden, 1, dtype=torch.float64),
+        )
+        with torch.no_grad():
+            for layer in self.net:
+                if isinstance(layer, torch.nn.Linear):
+                    layer.weight.copy_(
+                        torch.randn(layer.weight.shape, generator=gen, dtype=torch.float64)
+                        / np.sqrt(layer.weight.shape[1])
+                    )
+                    layer.bias.zero_()
+
+    def torch_energy(self, rho_sq: Any) -> Any:
+        return self.net(rho_sq).squeeze(-1)
+
+    def __call__(self, rho_sq: F64) -> F64:
+        import torch
+
+        with torch.no_grad():
+            out = self.torch_energy(torch.as_tensor(rho_sq, dtype=torch.float64))
+        result: F64 = out.numpy()
+        return result

@@ -1,0 +1,152 @@
+"""Standardised feature matrix with columns grouped by factor."""
+
+from __future__ import annotations
+
+import warnings
+from dataclasses import dataclass
+
+import numpy as np
+import numpy.typing as npt
+
+from rewardprop.errors import DegenerateInputWarning, InputError
+from rewardprop.factors import SOURCES, FactorSpec, Source
+
+F64 = npt.NDArray[np.float64]
+I64 = npt.NDArray[np.int64]
+
+
+@dataclass(frozen=True)
+class FeatureLayout:
+    """How raw columns map to the standardised, factor-grouped feature matrix.
+
+    Attributes
+    ----------
+    sources, columns : the raw source and column of each feature, in factor order
+    mean, scale : standardisation per feature (x - mean) / scale
+    owner : factor index of each feature (non-decreasing: features of a factor are contiguous)
+    factor_starts : start offset of each kept factor's block (for ``np.add.reduceat``)
+    kept_factors : indices (into the spec) of factors that kept at least one column
+    dropped_columns : ``source[col]`` names of the constant columns left out
+    """
+
+    sources: tuple[Source, ...]
+    columns: I64
+    mean: F64
+    scale: F64
+    owner: I64
+    factor_starts: I64
+    kept_factors: I64
+    dropped_columns: tuple[str, ...]
+
+    @property
+    def n_features(self) -> int:
+        return int(self.columns.shape[0])
+
+    @property
+    def n_factors(self) -> int:
+        return int(self.kept_factors.shape[0])
+
+    def transform(
+        self,
+        observations: np.ndarray,
+        actions: np.ndarray,
+        next_observations: np.ndarray | None,
+        dtype: type[np.floating] = np.float64,  # type: ignore[type-arg]
+    ) -> np.ndarray:
+        """The standardised feature matrix (n, n_features) in ``dtype``."""
+        arrays = {"obs": observations, "act": actions, "next_obs": next_observations}
+        n = observations.shape[0]
+        out = np.empty((n, self.n_features), dtype=dtype)
+        for src in SOURCES:
+            sel = np.flatnonzero(np.asarray(self.sources) == src)
+            if sel.size == 0:
+                continue
+            arr = arrays[src]
+            if arr is None:
+                raise InputError(
+                    "next_observations",
+                    "the factors use next observations but none were given",
+                    "pass next_observations",
+                )
+            block = (np.asarray(arr)[:, self.columns[sel]] - self.mean[sel]) / self.scale[sel]
+            out[:, sel] = block
+        return out
+
+
+def build_layout(
+    spec: FactorSpec,
+    observations: np.ndarray,
+    actions: np.ndarray,
+    next_observations: np.ndarray | None,
+    constant_tol: float = 1e-9,
+) -> FeatureLayout:
+    """Standardisation statistics per factor column; constant columns are dropped with a warning.
+
+    Next observations are standardised with the observation's statistics so that a state and the
+    following state are on one scale.
+    """
+    spec.validate(observations.shape[1], actions.shape[1], next_observations is not None)
+    stats: dict[Source, tuple[F64, F64]] = {}
+    obs_mean, obs_std = _stats(observations)
+    stats["obs"] = (obs_mean, obs_std)
+    stats["next_obs"] = (obs_mean, obs_std)
+    stats["act"] = _stats(actions)
+    sources: list[Source] = []
+    columns: list[int] = []
+    owner: list[int] = []
+    kept: list[int] = []
+    dropped: list[str] = []
+    for i, f in enumerate(spec.factors):
+        mean, std = stats[f.source]
+        n_before = len(columns)
+        for c in f.columns:
+            if std[c] <= constant_tol * max(1.0, abs(mean[c])):
+                dropped.append(f"{f.source}[{c}]")
+                continue
+            sources.append(f.source)
+            columns.append(c)
+            owner.append(len(kept))
+        if len(columns) > n_before:
+            kept.append(i)
+    if dropped:
+        warnings.warn(
+            f"{len(dropped)} constant column(s) dropped from the distances: "
+            f"{', '.join(sorted(set(dropped))[:10])}{' ...' if len(set(dropped)) > 10 else ''}",
+            DegenerateInputWarning,
+            stacklevel=3,
+        )
+    if not columns:
+        raise InputError(
+            "observations",
+            "every factor column is constant, so no distance can be computed",
+            "give columns that vary across transitions",
+        )
+    cols = np.asarray(columns, dtype=np.int64)
+    src_arr = np.asarray(sources)
+    mean = np.empty(len(cols))
+    scale = np.empty(len(cols))
+    for src in SOURCES:
+        sel = src_arr == src
+        if sel.any():
+            m, s = stats[src]
+            mean[sel] = m[cols[sel]]
+            scale[sel] = s[cols[sel]]
+    owner_arr = np.asarray(owner, dtype=np.int64)
+    starts = np.flatnonzero(np.r_[True, np.diff(owner_arr) != 0]).astype(np.int64)
+    return FeatureLayout(
+        sources=tuple(sources),
+        columns=cols,
+        mean=mean,
+        scale=scale,
+        owner=owner_arr,
+        factor_starts=starts,
+        kept_factors=np.asarray(kept, dtype=np.int64),
+        dropped_columns=tuple(dropped),
+    )
+
+
+def _stats(arr: np.ndarray) -> tuple[F64, F64]:
+    a = np.asarray(arr)
+    mean = a.mean(axis=0, dtype=np.float64)
+    std = a.std(axis=0, dtype=np.float64)
+    return mean, std

@@ -1,0 +1,167 @@
+"""k-nearest-neighbour search in the weighted feature space (FAISS on CPU, torch on CUDA).
+
+With the linear f and p = 2, f(l_ij) is the squared Euclidean distance after scaling each
+factor's features by sqrt(theta_f), so an exact search in that space returns the true top-k of
+the softmax. Beyond a size where exact search is slow, an HNSW graph is used and its recall
+against exact search is measured on a sample.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Literal
+
+import numpy as np
+import numpy.typing as npt
+
+from rewardprop.errors import InputError
+from rewardprop.seeding import make_rng
+
+Backend = Literal["auto", "flat", "hnsw", "ivf", "torch"]
+BACKENDS = ("auto", "flat", "hnsw", "ivf", "torch")
+#: above this many base points "auto" switches from exact (flat) search to HNSW
+FLAT_LIMIT = 200_000
+
+
+@dataclass(frozen=True)
+class SearchResult:
+    """Neighbours of each query: indices (n, k) into the base and squared distances (n, k)."""
+
+    indices: npt.NDArray[np.int64]
+    distances: npt.NDArray[np.float32]
+    backend: str
+    recall: float | None = None
+
+
+def resolve_device(device: str) -> str:
+    """``auto`` becomes ``cuda`` when torch sees a GPU, else ``cpu``."""
+    if device not in {"auto", "cpu", "cuda"} and not device.startswith("cuda:"):
+        raise InputError("device", f"unknown device {device!r}", "use auto, cpu or cuda")
+    if device == "auto":
+        import torch
+
+        return "cuda" if torch.cuda.is_available() else "cpu"
+    if device.startswith("cuda"):
+        import torch
+
+        if not torch.cuda.is_available():
+            raise InputError("device", "CUDA was asked for but torch sees no GPU", "use cpu")
+    return device
+
+
+def _drop_self(
+    idx: np.ndarray, dist: np.ndarray, own: np.ndarray, k: int
+) -> tuple[np.ndarray, np.ndarray]:
+    """Remove each query's own base index ``own[i]`` from its row and keep k columns."""
+    is_self = idx == own[:, None]
+    # rows where self was not returned (ties with duplicates) lose their last column instead
+    no_self = ~is_self.any(axis=1)
+    is_self[no_self, -1] = True
+    order = np.argsort(is_self, axis=1, kind="stable")[:, :k]
+    return np.take_along_axis(idx, order, axis=1), np.take_along_axis(dist, order, axis=1)
+
+
+def _faiss_search(
+    base: np.ndarray, queries: np.ndarray, k: int, backend: str, seed: int
+) -> tuple[np.ndarray, np.ndarray]:
+    import faiss
+
+    d = base.shape[1]
+    n = base.shape[0]
+    if backend == "flat":
+        index = faiss.IndexFlatL2(d)
+    elif backend == "hnsw":
+        index = faiss.IndexHNSWFlat(d, 32)
+        index.hnsw.efConstruction = 40
+        index.hnsw.efSearch = max(64, 2 * k)
+    else:  # ivf
+        nlist = max(1, int(4 * np.sqrt(n)))
+        quant = faiss.IndexFlatL2(d)
+        index = faiss.IndexIVFFlat(quant, d, nlist)
+        index.cp.seed = seed
+        train = base
+        if n > 64 * nlist:
+            train = base[make_rng(seed).choice(n, 64 * nlist, replace=False)]
+        index.train(train)
+        index.nprobe = max(8, nlist // 16)
+    index.add(base)
+    dist, idx = index.search(queries, k)
+    if (idx < 0).any():
+        # an approximate index can come back short: redo those rows exactly
+        bad = np.flatnonzero((idx < 0).any(axis=1))
+        flat = faiss.IndexFlatL2(d)
+        flat.add(base)
+        dist[bad], idx[bad] = flat.search(queries[bad], k)
+    return dist, idx.astype(np.int64)
+
+
+def _torch_search(
+    base: np.ndarray, queries: np.ndarray, k: int, device: str, chunk: int = 4096
+) -> tuple[np.ndarray, np.ndarray]:
+    import torch
+
+    dev = torch.device(device)
+    b = torch.as_tensor(base, device=dev)
+    b_sq = (b * b).sum(1)
+    out_d = np.empty((queries.shape[0], k), dtype=np.float32)
+    out_i = np.empty((queries.shape[0], k), dtype=np.int64)
+    for start in range(0, queries.shape[0], chunk):
+        q = torch.as_tensor(queries[start : start + chunk], device=dev)
+        d2 = (q * q).sum(1, keepdim=True) - 2.0 * q @ b.T + b_sq[None, :]
+        vals, inds = torch.topk(d2, k, dim=1, largest=False, sorted=True)
+        out_d[start : start + chunk] = vals.clamp_min(0).cpu().numpy()
+        out_i[start : start + chunk] = inds.cpu().numpy()
+    return out_d, out_i
+
+
+def knn(
+    base: np.ndarray,
+    k: int,
+    queries: np.ndarray | None = None,
+    backend: Backend = "auto",
+    device: str = "cpu",
+    seed: int = 0,
+    recall_sample: int = 0,
+) -> SearchResult:
+    """The k nearest base points of each query (of each base point, self excluded, if no queries).
+
+    Parameters
+    ----------
+    base : (n, d) array, converted to C-contiguous float32
+    k : neighbours per query
+    queries : (m, d) array or None for a self-search
+    backend : ``auto`` (flat up to FLAT_LIMIT points, HNSW beyond; torch on CUDA), ``flat``,
+        ``hnsw``, ``ivf`` or ``torch``
+    recall_sample : if > 0 and the backend is approximate, measure recall@k on that many queries
+    """
+    if backend not in BACKENDS:
+        raise InputError("neighbours", f"unknown backend {backend!r}", f"use one of {BACKENDS}")
+    base32 = np.ascontiguousarray(base, dtype=np.float32)
+    self_search = queries is None
+    q32 = base32 if queries is None else np.ascontiguousarray(queries, dtype=np.float32)
+    n = base32.shape[0]
+    k_ask = k + 1 if self_search else k
+    if k_ask > n:
+        raise InputError("k", f"k={k} needs {k_ask} base points but there are {n}", "lower k")
+    chosen = backend
+    if backend == "auto":
+        if device.startswith("cuda"):
+            chosen = "torch"
+        else:
+            chosen = "flat" if n <= FLAT_LIMIT else "hnsw"
+    if chosen == "torch":
+        dist, idx = _torch_search(base32, q32, k_ask, device)
+    else:
+        dist, idx = _faiss_search(base32, q32, k_ask, chosen, seed)
+    if self_search:
+        idx, dist = _drop_self(idx, dist, np.arange(n), k)
+    recall = None
+    if recall_sample > 0 and chosen in {"hnsw", "ivf"}:
+        rng = make_rng(seed)
+        sample = rng.choice(q32.shape[0], min(recall_sample, q32.shape[0]), replace=False)
+        exact_d, exact_i = _faiss_search(base32, q32[sample], k_ask, "flat", seed)
+        if self_search:
+            exact_i, exact_d = _drop_self(exact_i, exact_d, sample, k)
+        hits = [len(np.intersect1d(a, b)) for a, b in zip(idx[sample], exact_i, strict=True)]
+        recall = float(np.sum(hits) / (len(sample) * k))
+    return SearchResult(indices=idx, distances=dist, backend=chosen, recall=recall)

@@ -1,0 +1,683 @@
+"""`RewardPropagator`: TRAIN's reward inference as a scikit-learn-style estimator."""
+
+from __future__ import annotations
+
+import time
+import warnings
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+import numpy.typing as npt
+import scipy.sparse as sp
+
+from rewardprop.data.transitions import Transitions
+from rewardprop.errors import DegenerateInputWarning, InputError
+from rewardprop.factors import FactorSpec, parse_factor_spec
+from rewardprop.fit import FitResult, _predict_from, fit_linear, fit_mlp, scale_columns
+from rewardprop.graph.edges import Energy, check_norm, edge_energies, softmax_neg, top_k_by_energy
+from rewardprop.graph.features import FeatureLayout, build_layout
+from rewardprop.graph.neighbours import BACKENDS, knn, resolve_device
+from rewardprop.seeding import make_rng
+from rewardprop.solve import SOLVERS, SolveResult, harmonic_solve
+
+F64 = npt.NDArray[np.float64]
+BoolArray = npt.NDArray[np.bool_]
+#: fewest labels for which part is held out to estimate the accuracy
+MIN_LABELS_FOR_VALIDATION = 10
+#: above this many nodes exact mode refuses (a dense Z x Z float64 matrix is 8 Z^2 bytes)
+EXACT_LIMIT = 40_000
+
+Progress = Callable[[str], None]
+
+
+@dataclass(frozen=True)
+class _Param:
+    check: Callable[[Any], bool]
+    expected: str
+
+
+def _is_int(lo: int) -> Callable[[Any], bool]:
+    return lambda v: isinstance(v, int | np.integer) and not isinstance(v, bool) and v >= lo
+
+
+def _opt_int(lo: int) -> Callable[[Any], bool]:
+    return lambda v: v is None or _is_int(lo)(v)
+
+
+#: the declared parameter constraints, checked in `fit`
+PARAMETERS: dict[str, _Param] = {
+    "factors": _Param(
+        lambda v: v is None or isinstance(v, str | FactorSpec), "a spec string or FactorSpec"
+    ),
+    "k": _Param(_is_int(1), "an int >= 1"),
+    "norm": _Param(lambda v: _safe(check_norm, v), "1, 1.5, 2, 2.5 or inf"),
+    "f": _Param(lambda v: v in ("linear", "mlp"), "'linear' or 'mlp'"),
+    "solver": _Param(lambda v: v in SOLVERS, f"one of {SOLVERS}"),
+    "exact": _Param(lambda v: isinstance(v, bool), "True or False"),
+    "slice_size": _Param(_opt_int(2), "None or an int >= 2"),
+    "validation_fraction": _Param(
+        lambda v: isinstance(v, float | int) and 0.0 <= v < 1.0, "a float in [0, 1)"
+    ),
+    "tol": _Param(lambda v: isinstance(v, float) and 0 < v < 1, "a float in (0, 1)"),
+    "neighbours": _Param(lambda v: v in BACKENDS, f"one of {BACKENDS}"),
+    "fit_rounds": _Param(_is_int(0), "an int >= 0"),
+    "max_train_queries": _Param(_opt_int(1), "None or an int >= 1"),
+    "next_observations": _Param(lambda v: isinstance(v, bool), "True or False"),
+    "random_state": _Param(_opt_int(0), "None or an int >= 0"),
+    "device": _Param(lambda v: isinstance(v, str), "'auto', 'cpu' or 'cuda'"),
+}
+
+
+def _safe(fn: Callable[[Any], Any], v: Any) -> bool:
+    try:
+        fn(v)
+    except (InputError, ValueError, TypeError):
+        return False
+    return True
+
+
+def pearson(a: F64, b: F64) -> float:
+    """Pearson correlation; NaN when either side is constant or has fewer than two values."""
+    if a.size < 2 or np.std(a) == 0 or np.std(b) == 0:
+        return float("nan")
+    return float(np.corrcoef(a, b)[0, 1])
+
+
+class RewardPropagator:
+    """Infer missing rewards by transductive propagation on a learned graph (TRAIN).
+
+    Parameters
+    ----------
+    factors : str or FactorSpec, default "columns"
+        How states and actions split into factors (see :func:`parse_factor_spec`).
+    k : int, default 32
+        Neighbours per node in the sparse graph.
+    norm : float or "inf", default 2
+        The p of the factor distance rho.
+    f : {"linear", "mlp"}, default "linear"
+        The edge energy: ``sum_f theta_f rho_f^2`` or a Linear-ReLU-Linear network.
+    solver : {"auto", "direct", "gmres", "bicgstab", "fixed_point"}, default "auto"
+    exact : bool, default False
+        Dense, paper-faithful computation (a full Z x Z graph); for small Z and as a test oracle.
+    slice_size : int or None
+        The paper's sequential slices: solve each run of ``slice_size`` transitions on its own.
+    validation_fraction : float, default 0.2
+        Share of the given rewards held out to estimate accuracy, then used in the final solve.
+    tol : float, default 1e-8
+        Relative residual at which the solve stops.
+    neighbours : {"auto", "flat", "hnsw", "ivf", "torch"}, default "auto"
+    fit_rounds : int, default 3
+        L-BFGS rounds, each after a fresh neighbour search; 0 keeps the grid-searched scale.
+    max_train_queries : int or None, default 20000
+        Labelled nodes whose leave-one-out error enters the loss (a random subset beyond this).
+    next_observations : bool, default False
+        Add every state factor again, computed on next_observations.
+    random_state : int or None, default 0
+    device : {"auto", "cpu", "cuda"}, default "auto"
+
+    Attributes
+    ----------
+    transduction_ : ndarray of shape (Z,)
+        Every reward: given ones bit for bit, the rest inferred.
+    labelled_ : ndarray of shape (Z,), bool
+    factor_weights_ : dict of str to float
+        Learned theta per factor (0 for factors whose columns were all constant).
+    validation_ : dict
+        ``mse``, ``pearson`` and ``n`` on held-out labels (NaN and 0 without a hold-out).
+    n_iter_ : int
+    residual_ : float
+        Relative residual of the final solve.
+    n_unreachable_ : int
+        Unlabelled nodes with no path to a label (given the fallback).
+    graph_ : scipy.sparse.csr_matrix of shape (Z, Z) or None
+        The row-stochastic edge weights (None in exact mode and with slices).
+    diagnostics_ : dict
+        Stage times, neighbour backend and recall, fit history, solver, bound violation.
+    """
+
+    def __init__(
+        self,
+        factors: str | FactorSpec | None = "columns",
+        k: int = 32,
+        norm: float | str = 2,
+        f: str = "linear",
+        solver: str = "auto",
+        exact: bool = False,
+        slice_size: int | None = None,
+        validation_fraction: float = 0.2,
+        tol: float = 1e-8,
+        neighbours: str = "auto",
+        fit_rounds: int = 3,
+        max_train_queries: int | None = 20_000,
+        next_observations: bool = False,
+        random_state: int | None = 0,
+        device: str = "auto",
+        progress: Progress | None = None,
+    ) -> None:
+        self.factors = factors
+        self.k = k
+        self.norm = norm
+        self.f = f
+        self.solver = solver
+        self.exact = exact
+        self.slice_size = slice_size
+        self.validation_fraction = validation_fraction
+        self.tol = tol
+        self.neighbours = neighbours
+        self.fit_rounds = fit_rounds
+        self.max_train_queries = max_train_queries
+        self.next_observations = next_observations
+        self.random_state = random_state
+        self.device = device
+        self.progress = progress
+
+    # ------------------------------------------------------------------------------------
+    def get_params(self) -> dict[str, Any]:
+        return {name: getattr(self, name) for name in (*PARAMETERS, "progress")}
+
+    def set_params(self, **params: Any) -> RewardPropagator:
+        for name, value in params.items():
+            if name not in PARAMETERS and name != "progress":
+                raise InputError(name, "is not a parameter", f"use one of {sorted(PARAMETERS)}")
+            setattr(self, name, value)
+        return self
+
+    def __repr__(self) -> str:
+        args = ", ".join(f"{k}={v!r}" for k, v in self.get_params().items() if k != "progress")
+        return f"RewardPropagator({args})"
+
+    def _validate_params(self) -> None:
+        for name, rule in PARAMETERS.items():
+            value = getattr(self, name)
+            if not rule.check(value):
+                raise InputError(name, f"got {value!r}", f"use {rule.expected}")
+
+    @contextmanager
+    def _stage(self, name: str) -> Iterator[None]:
+        if self.progress is not None:
+            self.progress(name)
+        start = time.perf_counter()
+        yield
+        seconds = self.diagnostics_.setdefault("seconds", {})
+        seconds[name] = seconds.get(name, 0.0) + time.perf_counter() - start
+
+    # ------------------------------------------------------------------------------------
+    def fit(
+        self,
+        X: Transitions | np.ndarray,
+        actions: np.ndarray | None = None,
+        rewards: np.ndarray | None = None,
+        *,
+        next_observations: np.ndarray | None = None,
+    ) -> RewardPropagator:
+        """Fit on a :class:`Transitions` record, or on observations, actions and rewards."""
+        self._validate_params()
+        if isinstance(X, Transitions):
+            t = X
+        else:
+            if actions is None or rewards is None:
+                raise InputError(
+                    "actions" if actions is None else "rewards",
+                    "is missing",
+                    "call fit(transitions) or fit(observations, actions, rewards)",
+                )
+            n = np.asarray(X).shape[0] if np.asarray(X).ndim else 0
+            z = np.zeros(n, dtype=bool)
+            t = Transitions(X, actions, rewards, z, z, next_observations=next_observations)
+        self.diagnostics_: dict[str, Any] = {}
+        device = resolve_device(self.device)
+        p = check_norm(self.norm)
+        Z = len(t)
+        lab = t.labelled_mask.copy()
+        rewards_all = np.asarray(t.rewards, dtype=np.float64)
+        self.labelled_ = lab
+        self.n_samples_ = Z
+        self.obs_dim_, self.act_dim_ = t.obs_dim, t.act_dim
+        spec = parse_factor_spec(
+            self.factors,
+            t.obs_dim,
+            t.act_dim,
+            observation_fields=t.observation_fields,
+            preset_hint=_preset_hint(t),
+            next_observations=self.next_observations,
+        )
+        spec.validate(t.obs_dim, t.act_dim, t.next_observations is not None)
+        self.factor_spec_ = spec
+        self.factor_names_ = spec.names
+        n_lab = int(lab.sum())
+        if n_lab == 0:
+            raise InputError(
+                "rewards",
+                "no reward is given (all are NaN or labelled is all False)",
+                "annotate at least a few transitions; rewardprop infers the rest",
+            )
+        if Z < 2:
+            raise InputError("observations", f"only {Z} transition", "give at least 2")
+        block = self.slice_size or Z
+        k_max = min(block, Z) - 1
+        if self.k > k_max and not self.exact:
+            raise InputError(
+                "k",
+                f"k={self.k} but each node has only {k_max} other nodes",
+                f"use k <= {k_max} (k must be smaller than the number of transitions)",
+            )
+        self._defaults()
+        if n_lab == Z:
+            warnings.warn(
+                "every reward is given: nothing to infer, the output equals the input",
+                DegenerateInputWarning,
+                stacklevel=2,
+            )
+            self.transduction_ = rewards_all.copy()
+            return self
+        given = rewards_all[lab]
+        if np.all(given == given[0]):
+            warnings.warn(
+                f"all {n_lab} given rewards equal {given[0]!r}: every inferred reward is that "
+                "constant (the maximum principle allows nothing else)",
+                DegenerateInputWarning,
+                stacklevel=2,
+            )
+            out = rewards_all.copy()
+            out[~lab] = given[0]
+            self.transduction_ = out
+            return self
+        with self._stage("standardise"):
+            layout = build_layout(spec, t.observations, t.actions, t.next_observations)
+            X_all = layout.transform(t.observations, t.actions, t.next_observations)
+        self.layout_ = layout
+        starts = range(0, Z, block)
+        results: list[tuple[slice, _BlockResult]] = []
+        for a in starts:
+            sl = slice(a, min(Z, a + block))
+            results.append(
+                (sl, self._fit_block(X_all[sl], rewards_all[sl], lab[sl], layout, p, device))
+            )
+        self._collect(results, rewards_all, lab, layout, spec, X_all)
+        return self
+
+    def _defaults(self) -> None:
+        self.factor_weights_: dict[str, float] = {n: float("nan") for n in self.factor_names_}
+        self.validation_ = {"mse": float("nan"), "pearson": float("nan"), "n": 0}
+        self.n_iter_ = 0
+        self.residual_ = 0.0
+        self.n_unreachable_ = 0
+        self.graph_: sp.csr_matrix | None = None
+        self.solver_ = "none"
+
+    # ------------------------------------------------------------------------------------
+    def _fit_block(
+        self,
+        X: np.ndarray,
+        rewards: F64,
+        lab: BoolArray,
+        layout: FeatureLayout,
+        p: float,
+        device: str,
+    ) -> _BlockResult:
+        Z = X.shape[0]
+        seed = int(self.random_state or 0)
+        rng = make_rng(self.random_state)
+        lab_idx = np.flatnonzero(lab)
+        n_lab = lab_idx.size
+        n_val = 0
+        if n_lab >= MIN_LABELS_FOR_VALIDATION and self.validation_fraction > 0:
+            n_val = max(1, round(self.validation_fraction * n_lab))
+        elif self.validation_fraction > 0:
+            warnings.warn(
+                f"only {n_lab} given rewards: too few to hold some out, so no accuracy "
+                "estimate is made",
+                DegenerateInputWarning,
+                stacklevel=3,
+            )
+        perm = rng.permutation(lab_idx)
+        val_idx = np.sort(perm[:n_val])
+        train_idx = np.sort(perm[n_val:])
+        r_train = rewards[train_idx]
+        exact = self.exact or self.k >= Z - 1
+        fit: FitResult | None = None
+        if train_idx.size >= 3 and np.std(r_train) > 0:
+            with self._stage("fit"):
+                k_fit = train_idx.size - 1 if exact else self.k
+                fit = fit_linear(
+                    X[train_idx],
+                    r_train,
+                    X[val_idx] if n_val else None,
+                    rewards[val_idx] if n_val else None,
+                    layout,
+                    p,
+                    k_fit,
+                    rounds=self.fit_rounds,
+                    max_queries=None if self.exact else self.max_train_queries,
+                    backend="flat" if exact else self.neighbours,
+                    device=device,
+                    seed=seed,
+                    progress=self.progress,
+                )
+                if self.f == "mlp":
+                    fit = fit_mlp(
+                        fit,
+                        X[train_idx],
+                        r_train,
+                        X[val_idx] if n_val else None,
+                        rewards[val_idx] if n_val else None,
+                        layout,
+                        p,
+                        k_fit,
+                        backend="flat" if exact else self.neighbours,
+                        device=device,
+                        seed=seed,
+                    )
+            theta, energy = fit.theta, fit.energy
+        else:
+            from rewardprop.fit import initial_theta
+            from rewardprop.graph.edges import linear_energy
+
+            warnings.warn(
+                "too few distinct training rewards to learn factor weights; using the "
+                "default length scales",
+                DegenerateInputWarning,
+                stacklevel=3,
+            )
+            theta = initial_theta(layout, p) * 100.0
+            energy = linear_energy(theta)
+        with self._stage("graph"):
+            graph = self._graph(X, theta, energy, layout, p, device, seed, exact)
+        fallback_base = lab.copy()
+
+        def fallback(mask: BoolArray) -> F64:
+            return self._fallback(X, rewards, mask, layout, p, energy, theta, device, seed)
+
+        val: dict[str, Any] = {"mse": float("nan"), "pearson": float("nan"), "n": 0}
+        if n_val:
+            with self._stage("validate"):
+                train_mask = np.zeros(Z, dtype=bool)
+                train_mask[train_idx] = True
+                res_v = self._solve(graph, train_mask, rewards, fallback)
+                pred = res_v.values[val_idx]
+                truth = rewards[val_idx]
+                val = {
+                    "mse": float(np.mean((pred - truth) ** 2)),
+                    "pearson": pearson(pred, truth),
+                    "n": int(n_val),
+                    "sum_sq": float(np.sum((pred - truth) ** 2)),
+                    "pred": pred,
+                    "truth": truth,
+                }
+        with self._stage("solve"):
+            res = self._solve(graph, fallback_base, rewards, fallback)
+        values = res.values
+        values[lab] = rewards[lab]
+        return _BlockResult(values, res, theta, fit, val, graph if sp.issparse(graph) else None)
+
+    def _graph(
+        self,
+        X: np.ndarray,
+        theta: F64,
+        energy: Energy,
+        layout: FeatureLayout,
+        p: float,
+        device: str,
+        seed: int,
+        exact: bool,
+    ) -> sp.csr_matrix | np.ndarray:
+        Z = X.shape[0]
+        if exact:
+            if Z > EXACT_LIMIT:
+                raise InputError(
+                    "exact",
+                    f"exact mode builds a dense {Z} x {Z} matrix ({8 * Z * Z / 2**30:.1f} GiB)",
+                    f"use the default sparse mode, or slice_size <= {EXACT_LIMIT}",
+                )
+            others = np.array([np.r_[0:i, i + 1 : Z] for i in range(Z)], dtype=np.int64)
+            e = edge_energies(X, X, others, layout.factor_starts, p, energy)
+            W = np.zeros((Z, Z))
+            np.put_along_axis(W, others, softmax_neg(e), axis=1)
+            self.diagnostics_["neighbour_backend"] = "dense"
+            return W
+        linear_p2 = self.f == "linear" and p == 2.0
+        n_cand = min(self.k if linear_p2 else 2 * self.k, Z - 1)
+        with self._stage("neighbours"):
+            res = knn(
+                scale_columns(X, theta, layout.owner),
+                n_cand,
+                backend=self.neighbours,
+                device=device,
+                seed=seed,
+                recall_sample=1000,
+            )
+        self.diagnostics_["neighbour_backend"] = res.backend
+        self.diagnostics_["neighbour_recall"] = res.recall
+        e = edge_energies(X, X, res.indices, layout.factor_starts, p, energy)
+        e, nb = top_k_by_energy(e, res.indices, self.k)
+        w = softmax_neg(e)
+        rows = np.repeat(np.arange(Z), nb.shape[1])
+        return sp.csr_matrix((w.ravel(), (rows, nb.ravel())), shape=(Z, Z))
+
+    def _fallback(
+        self,
+        X: np.ndarray,
+        rewards: F64,
+        lab: BoolArray,
+        layout: FeatureLayout,
+        p: float,
+        energy: Energy,
+        theta: F64,
+        device: str,
+        seed: int,
+    ) -> F64:
+        """Inductive prediction of every node from the labelled nodes alone."""
+        lab_idx = np.flatnonzero(lab)
+        k = min(self.k, lab_idx.size)
+        n_cand = (
+            k if (self.f == "linear" and check_norm(self.norm) == 2.0) else min(2 * k, lab_idx.size)
+        )
+        out = np.array(rewards, dtype=np.float64)
+        out[~lab] = _predict_from(
+            X[~lab],
+            X[lab_idx],
+            rewards[lab_idx],
+            layout,
+            p,
+            k,
+            energy,
+            theta,
+            n_cand,
+            "flat" if self.exact else self.neighbours,
+            device,
+            seed,
+        )
+        return out
+
+    def _solve(
+        self,
+        graph: sp.csr_matrix | np.ndarray,
+        lab: BoolArray,
+        rewards: F64,
+        fallback: Callable[[BoolArray], F64],
+    ) -> SolveResult:
+        if isinstance(graph, np.ndarray):
+            return _dense_solve(graph, lab, rewards, fallback)
+        W = graph
+        from rewardprop.solve import reaching_nodes
+
+        reach = reaching_nodes(W, lab)
+        fb = fallback(lab) if np.any(~lab & ~reach) else None
+        return harmonic_solve(W, lab, rewards, fb, solver=self.solver, tol=self.tol)  # type: ignore[arg-type]
+
+    # ------------------------------------------------------------------------------------
+    def _collect(
+        self,
+        results: list[tuple[slice, _BlockResult]],
+        rewards: F64,
+        lab: BoolArray,
+        layout: FeatureLayout,
+        spec: FactorSpec,
+        X_all: np.ndarray,
+    ) -> None:
+        out = rewards.copy()
+        n_unreach = 0
+        n_iter = 0
+        residual = 0.0
+        violation = 0.0
+        preds, truths = [], []
+        for sl, r in results:
+            block_out = r.values
+            out[sl] = np.where(lab[sl], rewards[sl], block_out)
+            n_unreach += r.solve.n_unreachable
+            n_iter = max(n_iter, r.solve.n_iter)
+            residual = max(residual, r.solve.residual)
+            violation = max(violation, r.solve.max_bound_violation)
+            if r.val["n"]:
+                preds.append(r.val["pred"])
+                truths.append(r.val["truth"])
+        self.transduction_ = out
+        self.n_unreachable_ = n_unreach
+        self.n_iter_ = n_iter
+        self.residual_ = residual
+        self.solver_ = results[-1][1].solve.solver
+        if preds:
+            pr, tr = np.concatenate(preds), np.concatenate(truths)
+            self.validation_ = {
+                "mse": float(np.mean((pr - tr) ** 2)),
+                "pearson": pearson(pr, tr),
+                "n": int(pr.size),
+            }
+        first = results[0][1]
+        theta_full = np.zeros(len(spec))
+        theta_full[layout.kept_factors] = first.theta
+        self.factor_weights_ = dict(zip(self.factor_names_, map(float, theta_full), strict=True))
+        self.theta_ = first.theta
+        self.energy_ = first.fit.energy if first.fit is not None else None
+        if self.energy_ is None:
+            from rewardprop.graph.edges import linear_energy
+
+            self.energy_ = linear_energy(first.theta)
+        self.graph_ = first.graph if len(results) == 1 else None
+        self.features_ = X_all
+        d = self.diagnostics_
+        d["n_slices"] = len(results)
+        d["solver"] = self.solver_
+        d["max_bound_violation"] = violation
+        d["dropped_columns"] = list(layout.dropped_columns)
+        if first.fit is not None:
+            d["fit_history"] = first.fit.history
+            d["fit_mean_max_weight"] = first.fit.mean_max_weight
+            d["fit_val_mse_inductive"] = first.fit.val_mse
+            d["fit_evaluations"] = first.fit.n_evaluations
+
+    # ------------------------------------------------------------------------------------
+    def _check_fitted(self) -> None:
+        if not hasattr(self, "transduction_"):
+            raise RuntimeError("this RewardPropagator is not fitted yet: call fit first")
+
+    def predict(
+        self,
+        observations: np.ndarray,
+        actions: np.ndarray,
+        next_observations: np.ndarray | None = None,
+    ) -> F64:
+        """Rewards of new pairs: softmax-weighted mean over their neighbours among the graph's
+        nodes, of those nodes' given or inferred rewards."""
+        self._check_fitted()
+        if not hasattr(self, "layout_"):
+            # degenerate fit (all given or constant): the constant is the only answer
+            value = float(np.nanmean(self.transduction_))
+            return np.full(np.asarray(observations).shape[0], value)
+        probe = Transitions(
+            observations,
+            actions,
+            np.zeros(np.asarray(observations).shape[0]),
+            np.zeros(np.asarray(observations).shape[0], dtype=bool),
+            np.zeros(np.asarray(observations).shape[0], dtype=bool),
+            next_observations=next_observations,
+        )
+        for name, width, fitted in (
+            ("observations", probe.obs_dim, self.obs_dim_),
+            ("actions", probe.act_dim, self.act_dim_),
+        ):
+            if width != fitted:
+                raise InputError(
+                    name, f"has {width} columns but the fit saw {fitted}", "give matching widths"
+                )
+        Xq = self.layout_.transform(probe.observations, probe.actions, probe.next_observations)
+        p = check_norm(self.norm)
+        k = min(self.k, self.features_.shape[0])
+        linear_p2 = self.f == "linear" and p == 2.0
+        n_cand = k if linear_p2 else min(2 * k, self.features_.shape[0])
+        return _predict_from(
+            Xq,
+            self.features_,
+            self.transduction_,
+            self.layout_,
+            p,
+            k,
+            self.energy_,
+            self.theta_,
+            n_cand,
+            self.neighbours,
+            resolve_device(self.device),
+            int(self.random_state or 0),
+        )
+
+    def transform(self, transitions: Transitions) -> Transitions:
+        """The same record with every missing reward filled (given ones unchanged)."""
+        self._check_fitted()
+        if len(transitions) != self.n_samples_:
+            raise InputError(
+                "transitions",
+                f"has {len(transitions)} rows but the fit saw {self.n_samples_}",
+                "transform the dataset that was fitted, or use predict for new pairs",
+            )
+        given = transitions.labelled_mask
+        filled = np.where(given, transitions.rewards, self.transduction_)
+        return transitions.with_rewards(filled, labelled=given)
+
+    def fit_transform(self, transitions: Transitions) -> Transitions:
+        return self.fit(transitions).transform(transitions)
+
+
+@dataclass
+class _BlockResult:
+    values: F64
+    solve: SolveResult
+    theta: F64
+    fit: FitResult | None
+    val: dict[str, Any]
+    graph: sp.csr_matrix | None
+
+
+def _dense_solve(
+    W: np.ndarray, lab: BoolArray, rewards: F64, fallback: Callable[[BoolArray], F64]
+) -> SolveResult:
+    """The paper's closed form ``R_U = inv(I - W_UU) W_UL R_L`` on a dense W."""
+    from rewardprop.solve import reaching_nodes
+
+    Ws = sp.csr_matrix(W)
+    reach = reaching_nodes(Ws, lab)
+    if np.any(~lab & ~reach):
+        # exp underflow cut every path: fall back to the sparse solver, which handles it
+        return harmonic_solve(Ws, lab, rewards, fallback(lab), solver="direct")
+    u = ~lab
+    A = np.eye(int(u.sum())) - W[np.ix_(u, u)]
+    b = W[np.ix_(u, lab)] @ rewards[lab]
+    x = np.linalg.solve(A, b)
+    residual = float(np.linalg.norm(b - A @ x) / max(np.linalg.norm(b), 1e-300))
+    lo, hi = float(rewards[lab].min()), float(rewards[lab].max())
+    violation = float(max(0.0, lo - x.min(), x.max() - hi))
+    values = np.array(rewards, dtype=np.float64)
+    values[u] = np.clip(x, lo, hi)
+    return SolveResult(values, "dense", 1, residual, 0, 0, violation)
+
+
+def _preset_hint(t: Transitions) -> str | None:
+    task = t.metadata.get("task")
+    if task is None:
+        attrs = t.metadata.get("hdf5_attrs", {}).get("", {})
+        task = attrs.get("task")
+    if isinstance(task, bytes):
+        task = task.decode()
+    return str(task) if task else None

@@ -1,0 +1,27 @@
+"""The one seeding function: every random draw in rewardprop starts here."""
+
+from __future__ import annotations
+
+import random
+
+import numpy as np
+
+
+def make_rng(seed: int | np.random.Generator | None) -> np.random.Generator:
+    """A numpy Generator from an int seed (or pass a Generator through)."""
+    if isinstance(seed, np.random.Generator):
+        return seed
+    return np.random.default_rng(seed)
+
+
+def seed_everything(seed: int) -> np.random.Generator:
+    """Seed Python, numpy's global state and torch (when imported); return a Generator."""
+    random.seed(seed)
+    np.random.seed(seed % (2**32))
+    try:
+        import torch
+    except ImportError:  # pragma: no cover - torch is a core dependency
+        pass
+    else:
+        torch.manual_seed(seed)
+    return np.random.default_rng(seed)

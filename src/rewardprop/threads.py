@@ -1,0 +1,45 @@
+"""Thread counts for torch and BLAS.
+
+Small networks and sparse solves ran 10-100x slower with two threads than with one on the
+2-core machines this was built on, so one thread is the default. Set ``REWARDPROP_THREADS``
+(or call :func:`set_threads`) to change it; FAISS gets its own count because it scales well.
+"""
+
+from __future__ import annotations
+
+import os
+
+DEFAULT_THREADS = 1
+
+
+def configured_threads() -> int:
+    value = os.environ.get("REWARDPROP_THREADS", "")
+    try:
+        n = int(value)
+    except ValueError:
+        return DEFAULT_THREADS
+    return max(1, n)
+
+
+def set_threads(n: int | None = None, faiss_threads: int | None = None) -> int:
+    """Set torch, BLAS and FAISS thread counts; returns the torch/BLAS count used."""
+    n = configured_threads() if n is None else max(1, int(n))
+    try:
+        import torch
+
+        torch.set_num_threads(n)
+    except ImportError:  # pragma: no cover
+        pass
+    try:
+        from threadpoolctl import threadpool_limits
+
+        threadpool_limits(limits=n, user_api="blas")
+    except ImportError:
+        pass
+    try:
+        import faiss
+
+        faiss.omp_set_num_threads(faiss_threads or os.cpu_count() or 1)
+    except ImportError:  # pragma: no cover
+        pass
+    return n
