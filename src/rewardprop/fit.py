@@ -339,7 +339,9 @@ def fit_mlp(
         opt.step()
         if epoch % 25 == 0:
             val = val_mse()
-            history.append({"epoch": float(epoch), "train_loss": float(loss.detach()), "val_mse": _nan(val)})
+            history.append(
+                {"epoch": float(epoch), "train_loss": float(loss.detach()), "val_mse": _nan(val)}
+            )
             if val is None or best_val is None or val < best_val:
                 best_val, best_loss = val, float(loss.detach())
                 best_state = {k_: v.clone() for k_, v in mlp.net.state_dict().items()}

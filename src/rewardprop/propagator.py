@@ -16,8 +16,22 @@ import scipy.sparse as sp
 from rewardprop.data.transitions import Transitions
 from rewardprop.errors import DegenerateInputWarning, InputError
 from rewardprop.factors import FactorSpec, parse_factor_spec
-from rewardprop.fit import FitResult, _predict_from, fit_linear, fit_mlp, scale_columns
-from rewardprop.graph.edges import Energy, check_norm, edge_energies, softmax_neg, top_k_by_energy
+from rewardprop.fit import (
+    FitResult,
+    _predict_from,
+    fit_linear,
+    fit_mlp,
+    initial_theta,
+    scale_columns,
+)
+from rewardprop.graph.edges import (
+    Energy,
+    check_norm,
+    edge_energies,
+    linear_energy,
+    softmax_neg,
+    top_k_by_energy,
+)
 from rewardprop.graph.features import FeatureLayout, build_layout
 from rewardprop.graph.neighbours import BACKENDS, knn, resolve_device
 from rewardprop.seeding import make_rng
@@ -66,6 +80,10 @@ PARAMETERS: dict[str, _Param] = {
     "fit_rounds": _Param(_is_int(0), "an int >= 0"),
     "max_train_queries": _Param(_opt_int(1), "None or an int >= 1"),
     "next_observations": _Param(lambda v: isinstance(v, bool), "True or False"),
+    "factor_weights": _Param(
+        lambda v: v is None or isinstance(v, dict) or np.ndim(v) == 1,
+        "None, a dict of factor name to weight, or one weight per factor",
+    ),
     "random_state": _Param(_opt_int(0), "None or an int >= 0"),
     "device": _Param(lambda v: isinstance(v, str), "'auto', 'cpu' or 'cuda'"),
 }
@@ -115,6 +133,9 @@ class RewardPropagator:
         Labelled nodes whose leave-one-out error enters the loss (a random subset beyond this).
     next_observations : bool, default False
         Add every state factor again, computed on next_observations.
+    factor_weights : dict or array or None, default None
+        Fixed theta per factor (by name, or one per factor in order): skips the graph training,
+        e.g. to reuse the weights learned on another dataset.
     random_state : int or None, default 0
     device : {"auto", "cpu", "cuda"}, default "auto"
 
@@ -153,6 +174,7 @@ class RewardPropagator:
         fit_rounds: int = 3,
         max_train_queries: int | None = 20_000,
         next_observations: bool = False,
+        factor_weights: dict[str, float] | np.ndarray | None = None,
         random_state: int | None = 0,
         device: str = "auto",
         progress: Progress | None = None,
@@ -170,6 +192,7 @@ class RewardPropagator:
         self.fit_rounds = fit_rounds
         self.max_train_queries = max_train_queries
         self.next_observations = next_observations
+        self.factor_weights = factor_weights
         self.random_state = random_state
         self.device = device
         self.progress = progress
@@ -276,7 +299,7 @@ class RewardPropagator:
         given = rewards_all[lab]
         if np.all(given == given[0]):
             warnings.warn(
-                f"all {n_lab} given rewards equal {given[0]!r}: every inferred reward is that "
+                f"all {n_lab} given rewards equal {float(given[0])!r}: every inferred reward is that "
                 "constant (the maximum principle allows nothing else)",
                 DegenerateInputWarning,
                 stacklevel=2,
@@ -309,6 +332,29 @@ class RewardPropagator:
         self.solver_ = "none"
 
     # ------------------------------------------------------------------------------------
+    def _fixed_theta(self, layout: FeatureLayout) -> F64:
+        names = self.factor_names_
+        fw = self.factor_weights
+        if isinstance(fw, dict):
+            unknown = sorted(set(fw) - set(names))
+            if unknown:
+                raise InputError(
+                    "factor_weights", f"unknown factor names {unknown}", f"use names from {names}"
+                )
+            full = np.array([float(fw.get(n, 0.0)) for n in names])
+        else:
+            full = np.asarray(fw, dtype=np.float64).reshape(-1)
+            if full.size != len(names):
+                raise InputError(
+                    "factor_weights",
+                    f"has {full.size} weights for {len(names)} factors",
+                    "give one weight per factor",
+                )
+        if not np.all(np.isfinite(full)) or np.any(full < 0):
+            raise InputError("factor_weights", "has negative or non-finite values", "use >= 0")
+        out: F64 = full[layout.kept_factors]
+        return out
+
     def _fit_block(
         self,
         X: np.ndarray,
@@ -337,9 +383,12 @@ class RewardPropagator:
         val_idx = np.sort(perm[:n_val])
         train_idx = np.sort(perm[n_val:])
         r_train = rewards[train_idx]
-        exact = self.exact or self.k >= Z - 1
+        exact = self.exact
         fit: FitResult | None = None
-        if train_idx.size >= 3 and np.std(r_train) > 0:
+        if self.factor_weights is not None:
+            theta = self._fixed_theta(layout)
+            energy = linear_energy(theta)
+        elif train_idx.size >= 3 and np.std(r_train) > 0:
             with self._stage("fit"):
                 k_fit = train_idx.size - 1 if exact else self.k
                 fit = fit_linear(
@@ -373,9 +422,6 @@ class RewardPropagator:
                     )
             theta, energy = fit.theta, fit.energy
         else:
-            from rewardprop.fit import initial_theta
-            from rewardprop.graph.edges import linear_energy
-
             warnings.warn(
                 "too few distinct training rewards to learn factor weights; using the "
                 "default length scales",
@@ -553,8 +599,6 @@ class RewardPropagator:
         self.theta_ = first.theta
         self.energy_ = first.fit.energy if first.fit is not None else None
         if self.energy_ is None:
-            from rewardprop.graph.edges import linear_energy
-
             self.energy_ = linear_energy(first.theta)
         self.graph_ = first.graph if len(results) == 1 else None
         self.features_ = X_all
@@ -657,7 +701,8 @@ def _dense_solve(
     from rewardprop.solve import reaching_nodes
 
     Ws = sp.csr_matrix(W)
-    reach = reaching_nodes(Ws, lab)
+    # paper-faithful: only exact zeros (exp underflow) cut a path
+    reach = reaching_nodes(Ws, lab, min_weight=0.0)
     if np.any(~lab & ~reach):
         # exp underflow cut every path: fall back to the sparse solver, which handles it
         return harmonic_solve(Ws, lab, rewards, fallback(lab), solver="direct")

@@ -19,12 +19,14 @@ import scipy.sparse as sp
 import scipy.sparse.linalg as spla
 from scipy.sparse.csgraph import breadth_first_order, connected_components
 
-from rewardprop.errors import ConvergenceWarning, InputError
+from rewardprop.errors import ConvergenceWarning, DegenerateInputWarning, InputError
 
 F64 = npt.NDArray[np.float64]
 BoolArray = npt.NDArray[np.bool_]
 Solver = Literal["auto", "direct", "gmres", "bicgstab", "fixed_point"]
 SOLVERS = ("auto", "direct", "gmres", "bicgstab", "fixed_point")
+#: edges lighter than this do not count as a path to a label
+EDGE_EPS = 1e-10
 #: "auto" factorises directly up to this many unknowns, then uses GMRES
 DIRECT_LIMIT = 20_000
 
@@ -42,12 +44,16 @@ class SolveResult:
     max_bound_violation: float
 
 
-def reaching_nodes(W: sp.csr_matrix, targets: BoolArray) -> BoolArray:
-    """Nodes with a directed path (along W's non-zeros) to any target node."""
+def reaching_nodes(W: sp.csr_matrix, targets: BoolArray, min_weight: float = EDGE_EPS) -> BoolArray:
+    """Nodes with a directed path to any target node along edges heavier than ``min_weight``.
+
+    Edges lighter than that (exp underflow territory) are ignored: a set of nodes joined to
+    the labels only through them makes ``I - W_UU`` numerically singular.
+    """
     n = W.shape[0]
     # reverse every edge and add a super-source pointing at the targets, then one BFS
     coo = W.tocoo()
-    keep = coo.data > 0
+    keep = coo.data > min_weight
     rows = np.concatenate([coo.col[keep], np.full(int(targets.sum()), n)])
     cols = np.concatenate([coo.row[keep], np.flatnonzero(targets)])
     rev = sp.csr_matrix((np.ones(rows.shape[0], dtype=np.int8), (rows, cols)), shape=(n + 1, n + 1))
@@ -136,7 +142,7 @@ def harmonic_solve(
         warnings.warn(
             f"{n_unreach} unlabelled node(s) in {n_comp} component(s) have no path to a "
             "labelled node; they get the fallback (nearest labelled neighbours)",
-            ConvergenceWarning,
+            DegenerateInputWarning,
             stacklevel=2,
         )
     free = ~lab & reach

@@ -13,6 +13,7 @@ import io
 import os
 import shutil
 import tempfile
+import warnings
 import zipfile
 from collections.abc import Iterator, Mapping
 from dataclasses import dataclass
@@ -176,12 +177,7 @@ def _atomic_path(target: Path, is_dir: bool = False) -> Iterator[Path]:
 
 
 def _read_npz(path: Path) -> Transitions:
-    try:
-        with np.load(path, allow_pickle=False) as data:
-            arrays = {k: data[k] for k in data.files}
-    except (OSError, ValueError, zipfile.BadZipFile, EOFError) as exc:
-        raise InputError("path", f"cannot read {path} as NPZ: {exc}", "give a valid .npz") from exc
-    return transitions_from_arrays(arrays)
+    return transitions_from_arrays(read_arrays_npz(path, "IN"))
 
 
 def _write_npz(arrays: Mapping[str, np.ndarray], path: Path) -> None:
@@ -319,6 +315,10 @@ def _read_minari(loc: Location) -> Transitions:
         "minari_observation_space": obs_space,
         "minari_action_space": ds.spec.action_space,
         "minari_dataset_id": ds.spec.dataset_id,
+        "minari_info": {
+            key: getattr(ds.spec, key, None)
+            for key in ("algorithm_name", "author", "author_email", "code_permalink", "description")
+        },
     }
     t = transitions_from_arrays(arrays, metadata=meta, observation_fields=fields)
     return t
@@ -423,15 +423,35 @@ def _write_minari(t: Transitions, loc: Location) -> None:
         staging = tmp.parent / "staging"
         os.environ["MINARI_DATASETS_PATH"] = str(staging)
         try:
-            minari.create_dataset_from_buffers(
-                dataset_id, buffers, observation_space=obs_space, action_space=act_space
-            )
+            meta = t.metadata.get("minari_info", {})
+            with warnings.catch_warnings():
+                # there is no evaluation env for a dataset read from a file
+                warnings.filterwarnings("ignore", message=".*eval_env.*is set to None")
+                warnings.filterwarnings("ignore", message="env_spec is None")
+                _create_minari(
+                    dataset_id,
+                    buffers,
+                    observation_space=obs_space,
+                    action_space=act_space,
+                    algorithm_name=meta.get("algorithm_name") or "rewardprop",
+                    author=meta.get("author") or "rewardprop",
+                    author_email=meta.get("author_email") or "unknown",
+                    code_permalink=meta.get("code_permalink") or "unknown",
+                    description=meta.get("description")
+                    or "Rewards filled by rewardprop (TRAIN); see the 'labelled' info key.",
+                )
         finally:
             if old is None:
                 os.environ.pop("MINARI_DATASETS_PATH", None)
             else:
                 os.environ["MINARI_DATASETS_PATH"] = old
         os.replace(staging / dataset_id, tmp)
+
+
+def _create_minari(dataset_id: str, buffers: list[Any], **kwargs: Any) -> None:
+    import minari
+
+    minari.create_dataset_from_buffers(dataset_id, buffers, **kwargs)
 
 
 def _set_path(d: dict[str, Any], path: str, value: Any) -> None:
@@ -478,6 +498,12 @@ def write_arrays_npz(arrays: Mapping[str, np.ndarray], path: str | Path) -> None
     """Write plain arrays to an NPZ file atomically and reproducibly."""
     with _atomic_path(Path(path)) as tmp:
         _write_npz(arrays, tmp)
+
+
+def write_text(path: str | Path, text: str) -> None:
+    """Write a text file atomically."""
+    with _atomic_path(Path(path)) as tmp:
+        tmp.write_text(text)
 
 
 def read_arrays_npz(path: str | Path, field: str = "path") -> dict[str, np.ndarray]:

@@ -1,0 +1,37 @@
+"""k-NN regression on the labelled state-action pairs (what a user would try first)."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from rewardprop.baselines.base import F64, BaselineModel
+from rewardprop.data.transitions import Transitions
+from rewardprop.errors import InputError
+from rewardprop.graph.neighbours import knn
+
+
+class KNNRewards(BaselineModel):
+    """Mean reward of the k nearest labelled pairs in standardised feature space.
+
+    Parameters
+    ----------
+    k : int, default 10
+    weights : {"uniform", "distance"}, default "uniform"
+    """
+
+    def __init__(self, k: int = 10, weights: str = "uniform") -> None:
+        self.k = k
+        self.weights = weights
+
+    def _fit_predict(self, X: F64, rewards: F64, lab: np.ndarray, t: Transitions) -> F64:
+        if self.weights not in ("uniform", "distance"):
+            raise InputError("weights", f"got {self.weights!r}", "use 'uniform' or 'distance'")
+        lab_idx = np.flatnonzero(lab)
+        k = min(self.k, lab_idx.size)
+        res = knn(X[lab_idx], k, queries=X[~lab], backend="auto")
+        r_nb = rewards[lab_idx][res.indices]
+        if self.weights == "uniform":
+            out: F64 = r_nb.mean(axis=1)
+            return out
+        w = 1.0 / (np.sqrt(res.distances.astype(np.float64)) + 1e-12)
+        return np.asarray((w * r_nb).sum(1) / w.sum(1), dtype=np.float64)

@@ -1,0 +1,353 @@
+"""The `rewardprop` command line: thin commands that parse arguments and call the library."""
+
+from __future__ import annotations
+
+import json
+import sys
+import time
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
+from pathlib import Path
+from typing import Annotated, Any
+
+import typer
+from rich.console import Console
+from rich.progress import BarColumn, Progress, SpinnerColumn, TextColumn, TimeElapsedColumn
+from rich.table import Table
+
+from rewardprop.errors import InputError
+
+app = typer.Typer(
+    name="rewardprop",
+    help="Fill missing rewards in offline RL datasets by propagation on a learned graph (TRAIN).",
+    no_args_is_help=True,
+    add_completion=False,
+    pretty_exceptions_enable=False,
+)
+console = Console(stderr=True)
+out = Console()
+
+#: stages of `infer`, in order, for the progress bar
+INFER_STAGES = ("read", "standardise", "fit", "neighbours", "graph", "validate", "solve", "write")
+
+
+@contextmanager
+def _progress(total: int, description: str) -> Iterator[Callable[[str], None]]:
+    """A rich progress bar; the yielded callback names the stage that starts now."""
+    columns = (
+        SpinnerColumn(),
+        TextColumn("[progress.description]{task.description:<24}"),
+        BarColumn(),
+        TextColumn("{task.completed}/{task.total}"),
+        TimeElapsedColumn(),
+    )
+    with Progress(*columns, console=console, transient=False) as bar:
+        task = bar.add_task(description, total=total)
+        seen: list[str] = []
+
+        def advance(stage: str) -> None:
+            if stage not in seen:
+                seen.append(stage)
+                bar.update(task, completed=min(total, len(seen) - 1))
+            bar.update(task, description=stage)
+
+        yield advance
+        bar.update(task, completed=total, description="done")
+
+
+def _fail(exc: Exception) -> None:
+    console.print(f"[bold red]error[/]: {exc}")
+    raise typer.Exit(code=2)
+
+
+def _setup(threads: int | None) -> None:
+    from rewardprop.threads import set_threads
+
+    set_threads(threads)
+
+
+ThreadsOpt = Annotated[
+    int | None, typer.Option(help="torch/BLAS threads (default 1, or $REWARDPROP_THREADS)")
+]
+
+
+@app.command()
+def infer(
+    source: Annotated[str, typer.Argument(metavar="IN", help=".npz, .h5/.hdf5 or minari:ID")],
+    target: Annotated[str, typer.Argument(metavar="OUT", help=".npz, .h5/.hdf5 or minari:ID")],
+    factors: Annotated[
+        str,
+        typer.Option(
+            help="columns, method1-4, preset, fields, metaworld, dmc/<domain>, "
+            "<preset>:method<N>, a JSON file; '@a,b' keeps named factors"
+        ),
+    ] = "columns",
+    k: Annotated[int, typer.Option(help="neighbours per node")] = 32,
+    norm: Annotated[str, typer.Option(help="p of the factor distance: 1, 1.5, 2, 2.5, inf")] = "2",
+    f: Annotated[str, typer.Option(help="edge energy: linear or mlp")] = "linear",
+    solver: Annotated[
+        str, typer.Option(help="auto, direct, gmres, bicgstab, fixed_point")
+    ] = "auto",
+    exact: Annotated[
+        bool, typer.Option(help="dense paper-faithful computation (small data)")
+    ] = False,
+    slice_size: Annotated[
+        int | None, typer.Option(help="the paper's sequential slices of this many transitions")
+    ] = None,
+    next_obs: Annotated[bool, typer.Option(help="add next_observations as state factors")] = False,
+    validation: Annotated[float, typer.Option(help="share of given rewards held out")] = 0.2,
+    neighbours: Annotated[str, typer.Option(help="auto, flat, hnsw, ivf, torch")] = "auto",
+    device: Annotated[str, typer.Option(help="auto, cpu or cuda")] = "auto",
+    seed: Annotated[int, typer.Option(help="random seed")] = 0,
+    report: Annotated[Path | None, typer.Option(help="write the fit report as JSON here")] = None,
+    threads: ThreadsOpt = None,
+) -> None:
+    """Infer every missing reward of IN and write the filled dataset to OUT."""
+    _setup(threads)
+    from rewardprop.data.io import parse_location, read_dataset, write_dataset
+    from rewardprop.propagator import RewardPropagator
+
+    try:
+        src_loc = parse_location(source, "IN")
+        dst_loc = parse_location(target, "OUT")
+        if src_loc == dst_loc:
+            raise InputError("OUT", "is the input", "write to another file: IN is never modified")
+        started = time.perf_counter()
+        with _progress(len(INFER_STAGES), "read") as stage:
+            t0 = time.perf_counter()
+            data = read_dataset(src_loc)
+            read_s = time.perf_counter() - t0
+            model = RewardPropagator(
+                factors=factors,
+                k=k,
+                norm=norm,
+                f=f,
+                solver=solver,
+                exact=exact,
+                slice_size=slice_size,
+                validation_fraction=validation,
+                neighbours=neighbours,
+                next_observations=next_obs,
+                random_state=seed,
+                device=device,
+                progress=stage,
+            )
+            model.fit(data)
+            stage("write")
+            t0 = time.perf_counter()
+            write_dataset(model.transform(data), dst_loc)
+            write_s = time.perf_counter() - t0
+    except InputError as exc:
+        _fail(exc)
+    total = time.perf_counter() - started
+    rep = _report(model, data, source, target, read_s, write_s, total)
+    _print_report(rep)
+    if report is not None:
+        from rewardprop.data.io import write_text
+
+        write_text(report, json.dumps(rep, indent=2, default=_json_default) + "\n")
+
+
+def _json_default(obj: object) -> Any:
+    import numpy as np
+
+    if isinstance(obj, np.generic):
+        return obj.item()
+    if isinstance(obj, np.ndarray):
+        return obj.tolist()
+    return str(obj)
+
+
+def _report(
+    model: Any, data: Any, source: str, target: str, read_s: float, write_s: float, total: float
+) -> dict[str, Any]:
+    seconds = dict(model.diagnostics_.get("seconds", {}))
+    seconds.update(read=read_s, write=write_s, total=total)
+    params = {k: v for k, v in model.get_params().items() if k != "progress"}
+    return {
+        "input": source,
+        "output": target,
+        "n_transitions": len(data),
+        "n_labelled": data.n_labelled,
+        "n_inferred": len(data) - data.n_labelled,
+        "params": params,
+        "validation": model.validation_,
+        "factor_weights": model.factor_weights_,
+        "n_iter": model.n_iter_,
+        "residual": model.residual_,
+        "solver": model.solver_,
+        "n_unreachable": model.n_unreachable_,
+        "diagnostics": {k: v for k, v in model.diagnostics_.items() if k != "seconds"},
+        "seconds": seconds,
+    }
+
+
+def _fmt(x: Any) -> str:
+    if isinstance(x, float):
+        return "nan" if x != x else f"{x:.4g}"
+    return str(x)
+
+
+def _print_report(rep: dict[str, Any]) -> None:
+    val = rep["validation"]
+    table = Table(title="rewardprop infer", show_header=False)
+    table.add_row(
+        "transitions",
+        f"{rep['n_transitions']:,} ({rep['n_labelled']:,} given, {rep['n_inferred']:,} inferred)",
+    )
+    if val["n"]:
+        table.add_row(
+            "held-out accuracy",
+            f"MSE {_fmt(val['mse'])}, Pearson r "
+            f"{_fmt(val['pearson'])} on {val['n']} held-out labels",
+        )
+    else:
+        table.add_row("held-out accuracy", "not estimated (too few given rewards)")
+    table.add_row(
+        "solve",
+        f"{rep['solver']}, {rep['n_iter']} iterations, relative residual {_fmt(rep['residual'])}",
+    )
+    table.add_row("unreachable nodes", str(rep["n_unreachable"]))
+    d = rep["diagnostics"]
+    if "neighbour_backend" in d:
+        recall = d.get("neighbour_recall")
+        table.add_row(
+            "neighbours",
+            f"{d['neighbour_backend']}"
+            + (f", recall {recall:.3f}" if recall is not None else " (exact)"),
+        )
+    if d.get("fit_mean_max_weight") is not None:
+        table.add_row("fit", f"mean largest edge weight {_fmt(d['fit_mean_max_weight'])}")
+    top = sorted(rep["factor_weights"].items(), key=lambda kv: -abs(kv[1]) if kv[1] == kv[1] else 0)
+    table.add_row("top factors", ", ".join(f"{n} {_fmt(w)}" for n, w in top[:5]))
+    secs = rep["seconds"]
+    table.add_row("seconds", ", ".join(f"{k} {v:.2f}" for k, v in secs.items()))
+    out.print(table)
+
+
+@app.command()
+def mask(
+    source: Annotated[str, typer.Argument(metavar="IN")],
+    target: Annotated[str, typer.Argument(metavar="OUT")],
+    ratio: Annotated[float, typer.Option(help="share of rewards to KEEP (the label ratio)")],
+    truth: Annotated[Path, typer.Option(help="NPZ written with the true rewards and the mask")],
+    seed: Annotated[int, typer.Option(help="random seed")] = 0,
+) -> None:
+    """Hide rewards at random to simulate annotation; keep the truth for `score`."""
+    from rewardprop.data.io import parse_location, read_dataset, write_arrays_npz, write_dataset
+    from rewardprop.data.mask import mask_rewards
+
+    try:
+        src_loc = parse_location(source, "IN")
+        dst_loc = parse_location(target, "OUT")
+        if src_loc == dst_loc:
+            raise InputError("OUT", "is the input", "write to another file: IN is never modified")
+        if truth.suffix != ".npz":
+            raise InputError("truth", f"{truth} is not .npz", "name the truth file *.npz")
+        data = read_dataset(src_loc)
+        masked, arrays = mask_rewards(data, ratio, seed)
+        write_dataset(masked, dst_loc)
+        write_arrays_npz(arrays, truth)
+    except InputError as exc:
+        _fail(exc)
+    out.print(
+        f"kept {int(arrays['labelled'].sum()):,} of {len(data):,} rewards "
+        f"({ratio:.1%} of the given ones), hid {int(arrays['hidden'].sum()):,}; truth in {truth}"
+    )
+
+
+@app.command()
+def score(
+    inferred: Annotated[str, typer.Argument(metavar="OUT", help="the dataset `infer` wrote")],
+    truth: Annotated[Path, typer.Argument(metavar="TRUTH", help="the NPZ `mask` wrote")],
+    json_out: Annotated[bool, typer.Option("--json", help="print JSON")] = False,
+) -> None:
+    """MSE and Pearson r of the inferred rewards on the transitions that were hidden."""
+    from rewardprop.data.io import read_arrays_npz, read_dataset
+    from rewardprop.data.mask import score_rewards
+
+    try:
+        data = read_dataset(inferred)
+        result = score_rewards(data.rewards, read_arrays_npz(truth, "TRUTH"))
+    except InputError as exc:
+        _fail(exc)
+    if json_out:
+        out.print_json(json.dumps(result))
+    else:
+        out.print(
+            f"MSE {result['mse']:.4g}, Pearson r {result['pearson']:.4f} on "
+            f"{result['n_hidden']:,} hidden rewards (their variance {result['true_variance']:.4g})"
+        )
+
+
+@app.command("make-dataset")
+def make_dataset_cmd(
+    task: Annotated[str, typer.Argument(help="metaworld/<name>-v3 or dmc/<domain>-<task>")],
+    target: Annotated[str, typer.Argument(metavar="OUT", help=".npz, .h5/.hdf5 or minari:ID")],
+    episodes: Annotated[int, typer.Option(help="number of episodes")] = 100,
+    seed: Annotated[int, typer.Option(help="random seed (same seed, same file)")] = 0,
+    pixels: Annotated[int | None, typer.Option(help="also render SIZE x SIZE RGB frames")] = None,
+    max_steps: Annotated[int | None, typer.Option(help="cap on the episode length")] = None,
+    threads: ThreadsOpt = None,
+) -> None:
+    """Generate a benchmark dataset from a real simulator, with every true reward kept."""
+    _setup(threads)
+    from dataclasses import replace
+
+    from rewardprop.data.io import parse_location, write_dataset
+    from rewardprop.envs import behaviour_mixture, make_dataset, write_card
+
+    try:
+        loc = parse_location(target, "OUT")
+        started = time.perf_counter()
+        with _progress(episodes, f"rolling out {task}") as _stage:
+            bar_state = {"done": 0}
+
+            def on_episode(done: int) -> None:
+                bar_state["done"] = done
+                _stage(f"episode {done}/{episodes}")
+
+            data = make_dataset(task, episodes, seed, pixels, on_episode, max_steps=max_steps)
+        data = replace(data, metadata={**data.metadata, "task": task})
+        write_dataset(data, loc)
+        seconds = time.perf_counter() - started
+        card = None
+        if loc.path is not None:
+            card = write_card(loc.path, data, task, seed, behaviour_mixture(task), seconds)
+    except InputError as exc:
+        _fail(exc)
+    out.print(
+        f"wrote {len(data):,} transitions of {task} to {loc} in {seconds:.1f} s"
+        + (f"; card {card}" if card else "")
+    )
+
+
+@app.command()
+def demo(
+    out_dir: Annotated[Path, typer.Option("--out", help="folder for the demo's files")] = Path(
+        "demo_output"
+    ),
+    episodes: Annotated[int, typer.Option(help="Meta-World episodes to generate")] = 20,
+    ratio: Annotated[float, typer.Option(help="share of rewards kept")] = 0.1,
+    seed: Annotated[int, typer.Option(help="random seed")] = 0,
+    threads: ThreadsOpt = None,
+) -> None:
+    """The embedded default: Meta-World drawer-open, 90 % of rewards hidden, TRAIN vs k-NN."""
+    _setup(threads)
+    from rewardprop.demo import run_demo
+
+    try:
+        run_demo(
+            out_dir, episodes=episodes, ratio=ratio, seed=seed, console=out, progress=_progress
+        )
+    except InputError as exc:
+        _fail(exc)
+
+
+def main() -> None:
+    """Entry point of the `rewardprop` script."""
+    try:
+        app()
+    except KeyboardInterrupt:
+        console.print("interrupted")
+        sys.exit(130)

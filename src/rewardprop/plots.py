@@ -1,0 +1,86 @@
+"""PNG plots: predicted against true rewards, heatmaps, learning curves."""
+
+from __future__ import annotations
+
+from collections.abc import Mapping, Sequence
+from pathlib import Path
+
+import numpy as np
+
+
+def _pyplot():  # type: ignore[no-untyped-def]
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    return plt
+
+
+def plot_pred_vs_true(
+    path: str | Path,
+    truth: np.ndarray,
+    predictions: Mapping[str, np.ndarray],
+    title: str = "",
+    max_points: int = 20_000,
+    seed: int = 0,
+) -> Path:
+    """One scatter panel per method of predicted against true reward, with MSE and r."""
+    from rewardprop.propagator import pearson
+
+    plt = _pyplot()
+    n = len(predictions)
+    fig, axes = plt.subplots(1, n, figsize=(4.2 * n, 4.2), squeeze=False)
+    y = np.asarray(truth, dtype=np.float64)
+    idx = np.arange(y.size)
+    if y.size > max_points:
+        idx = np.random.default_rng(seed).choice(y.size, max_points, replace=False)
+    lo, hi = float(np.min(y)), float(np.max(y))
+    for ax, (name, pred) in zip(axes[0], predictions.items(), strict=True):
+        p = np.asarray(pred, dtype=np.float64)
+        mse = float(np.mean((p - y) ** 2))
+        ax.scatter(y[idx], p[idx], s=3, alpha=0.3, linewidths=0)
+        ax.plot([lo, hi], [lo, hi], color="black", lw=0.8, ls="--")
+        ax.set_title(f"{name}\nMSE {mse:.4g}, r {pearson(p, y):.3f}")
+        ax.set_xlabel("true reward")
+        ax.set_ylabel("predicted reward")
+    if title:
+        fig.suptitle(title)
+    fig.tight_layout()
+    out = Path(path)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(out, dpi=110)
+    plt.close(fig)
+    return out
+
+
+def plot_heatmap(
+    path: str | Path,
+    values: np.ndarray,
+    rows: Sequence[str],
+    cols: Sequence[str],
+    title: str,
+    xlabel: str,
+    ylabel: str = "",
+) -> Path:
+    """A labelled heatmap (e.g. MSE by task and label ratio)."""
+    plt = _pyplot()
+    v = np.asarray(values, dtype=np.float64)
+    fig, ax = plt.subplots(figsize=(1.1 * len(cols) + 3, 0.45 * len(rows) + 1.8))
+    im = ax.imshow(v, aspect="auto", cmap="viridis")
+    ax.set_xticks(range(len(cols)), labels=list(cols))
+    ax.set_yticks(range(len(rows)), labels=list(rows))
+    for i in range(v.shape[0]):
+        for j in range(v.shape[1]):
+            if np.isfinite(v[i, j]):
+                ax.text(j, i, f"{v[i, j]:.3g}", ha="center", va="center", color="white", fontsize=7)
+    ax.set_xlabel(xlabel)
+    ax.set_ylabel(ylabel)
+    ax.set_title(title)
+    fig.colorbar(im, ax=ax)
+    fig.tight_layout()
+    out = Path(path)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(out, dpi=110)
+    plt.close(fig)
+    return out

@@ -1,0 +1,216 @@
+"""The estimator against the dense closed form, solver agreement, gradients, components."""
+
+from __future__ import annotations
+
+import warnings
+
+import numpy as np
+import pytest
+import scipy.sparse as sp
+
+from helpers import smooth_dataset
+from rewardprop.data.transitions import Transitions
+from rewardprop.errors import DegenerateInputWarning
+from rewardprop.factors import FactorSpec
+from rewardprop.fit import LeaveOneOut, initial_theta
+from rewardprop.graph.features import build_layout
+from rewardprop.propagator import RewardPropagator
+from rewardprop.solve import harmonic_solve
+
+
+def definition_weights(
+    t: Transitions, theta: dict[str, float], spec: FactorSpec, p: float
+) -> np.ndarray:
+    """W straight from the paper's definition, with nothing shared with the package."""
+    obs, act = np.asarray(t.observations), np.asarray(t.actions)
+    z = {"obs": (obs - obs.mean(0)) / obs.std(0), "act": (act - act.mean(0)) / act.std(0)}
+    n = len(t)
+    f = np.zeros((n, n))
+    for factor, name in zip(spec.factors, spec.names, strict=True):
+        block = z[factor.source][:, list(factor.columns)]
+        diff = np.abs(block[:, None, :] - block[None, :, :])
+        rho = diff.max(-1) if p == np.inf else (diff**p).sum(-1) ** (1 / p)
+        f += theta[name] * rho**2
+    np.fill_diagonal(f, np.inf)
+    W = np.exp(-(f - f.min(1, keepdims=True)))  # the softmax, shifted for floating point
+    return W / W.sum(1, keepdims=True)
+
+
+def closed_form(W: np.ndarray, rewards: np.ndarray, lab: np.ndarray) -> np.ndarray:
+    u = ~lab
+    out = rewards.copy()
+    out[u] = np.linalg.inv(np.eye(u.sum()) - W[np.ix_(u, u)]) @ W[np.ix_(u, lab)] @ rewards[lab]
+    return out
+
+
+@pytest.mark.parametrize(
+    ("p", "factors", "scale"),
+    [
+        (2.0, "columns", None),
+        (2.0, "columns", 3.0),
+        (1.5, "method2", 2.0),
+        (np.inf, "method4", 5.0),
+    ],
+)
+def test_exact_mode_equals_closed_form(p: float, factors: str, scale: float | None) -> None:
+    """Learned weights (scale None) and fixed ones (a scale of the starting length scales).
+
+    The data are chosen so that ``I - W_UU`` is well conditioned (cond < 1e4): with a sharp
+    learned kernel the closed form itself is only accurate to cond * 1e-16.
+    """
+    t, _ = (
+        smooth_dataset(n=100, seed=3, label_ratio=0.4)
+        if scale is None
+        else smooth_dataset(n=80, seed=1)
+    )
+    fixed = None
+    if scale is not None:
+        spec = RewardPropagator(factors=factors).fit(t).factor_spec_
+        fixed = [scale / len(spec)] * len(spec)
+    m = RewardPropagator(
+        exact=True, norm=p, factors=factors, validation_fraction=0.0, factor_weights=fixed
+    ).fit(t)
+    W = definition_weights(t, m.factor_weights_, m.factor_spec_, p)
+    expected = closed_form(W, np.asarray(t.rewards), t.labelled_mask)
+    u = ~t.labelled_mask
+    assert np.linalg.cond(np.eye(u.sum()) - W[np.ix_(u, u)]) < 1e4
+    np.testing.assert_allclose(m.transduction_, expected, rtol=0, atol=1e-8)
+
+
+def test_sparse_with_full_k_equals_exact_mode() -> None:
+    t, _ = smooth_dataset(n=60, seed=1, label_ratio=0.5)
+    exact = RewardPropagator(exact=True, random_state=3).fit(t)
+    sparse = RewardPropagator(k=len(t) - 1, random_state=3).fit(t)
+    assert sparse.graph_ is not None and sparse.graph_.nnz == len(t) * (len(t) - 1)
+    np.testing.assert_allclose(sparse.theta_, exact.theta_, rtol=1e-6)
+    np.testing.assert_allclose(sparse.transduction_, exact.transduction_, atol=1e-6)
+
+
+@pytest.mark.parametrize("solver", ["gmres", "bicgstab", "fixed_point"])
+def test_iterative_solvers_equal_direct(solver: str) -> None:
+    t, _ = smooth_dataset(n=400, seed=4, label_ratio=0.15)
+    direct = RewardPropagator(k=12, solver="direct", tol=1e-12).fit(t)
+    other = RewardPropagator(k=12, solver=solver, tol=1e-12).fit(t)
+    assert other.solver_ == solver
+    assert other.n_iter_ > 1
+    np.testing.assert_allclose(other.transduction_, direct.transduction_, atol=1e-6)
+
+
+def test_leave_one_out_gradient_matches_finite_differences() -> None:
+    t, _ = smooth_dataset(n=120, seed=5, label_ratio=1.0)
+    spec = FactorSpec.per_column(t.obs_dim, t.act_dim)
+    for p in (2.0, 1.5):
+        layout = build_layout(spec, t.observations, t.actions, None)
+        X = layout.transform(t.observations, t.actions, None)
+        r = np.asarray(t.rewards)
+        nbrs = np.array([np.r_[0:i, i + 1 : 40] for i in range(40)])[:, :10]
+        loo = LeaveOneOut(X[:40], r[:40], np.arange(40), nbrs, layout, p)
+        phi = np.log(initial_theta(layout, p) * 30) + np.linspace(-0.5, 0.5, layout.n_factors)
+        _, grad = loo.loss_grad(phi)
+        eps = 1e-6
+        fd = np.array(
+            [
+                (loo.loss_grad(phi + eps * e)[0] - loo.loss_grad(phi - eps * e)[0]) / (2 * eps)
+                for e in np.eye(phi.size)
+            ]
+        )
+        np.testing.assert_allclose(grad, fd, rtol=1e-5, atol=1e-9)
+
+
+def test_fit_never_ends_at_a_one_hot_graph() -> None:
+    t, _ = smooth_dataset(n=1500, seed=6, label_ratio=0.2)
+    m = RewardPropagator(k=16).fit(t)
+    assert m.diagnostics_["fit_mean_max_weight"] < 0.95
+    assert max(m.factor_weights_.values()) < 1e6
+
+
+def test_learned_weights_find_the_reward_factors() -> None:
+    t, true = smooth_dataset(n=3000, obs_dim=6, seed=7, label_ratio=0.2)
+    m = RewardPropagator(k=16).fit(t)
+    w = m.factor_weights_
+    noise = [w[f"state[{c}]"] for c in range(2, 6)]
+    assert min(w["state[0]"], w["state[1]"]) > 10 * max(noise)
+    hidden = ~t.labelled_mask
+    mse = np.mean((m.transduction_[hidden] - true[hidden]) ** 2)
+    assert mse < 0.2 * np.var(true)
+    # the held-out estimate is of the same order as the true error
+    assert 0.3 * mse < m.validation_["mse"] < 3 * mse
+
+
+def test_unreachable_components_are_detected_and_filled() -> None:
+    g = np.random.default_rng(0)
+    near = g.normal(size=(60, 2))
+    far = g.normal(size=(20, 2)) * 0.01 + 100.0  # a far cluster with no label
+    obs = np.vstack([near, far])
+    rewards = np.full(80, np.nan)
+    rewards[:30] = near[:30, 0]
+    z = np.zeros(80, dtype=bool)
+    t = Transitions(obs, np.zeros((80, 1)) + g.normal(size=(80, 1)), rewards, z, z)
+    with pytest.warns(DegenerateInputWarning, match="no path to a labelled node"):
+        m = RewardPropagator(k=5, factor_weights=[1.0, 1.0, 0.0], validation_fraction=0).fit(t)
+    assert m.n_unreachable_ == 20
+    lo, hi = np.nanmin(rewards), np.nanmax(rewards)
+    assert np.all((m.transduction_ >= lo) & (m.transduction_ <= hi))
+    assert np.all(np.isfinite(m.transduction_))
+
+
+def test_harmonic_solve_reports_and_clips() -> None:
+    W = sp.csr_matrix(np.array([[0, 1, 0], [0.5, 0, 0.5], [0, 1, 0]], dtype=float))
+    lab = np.array([True, False, True])
+    res = harmonic_solve(W, lab, np.array([0.0, np.nan, 2.0]), solver="direct")
+    assert res.values.tolist() == [0.0, 1.0, 2.0]
+    assert res.n_unreachable == 0
+
+
+@pytest.mark.parametrize("f", ["linear", "mlp"])
+def test_predict_new_pairs(f: str) -> None:
+    t, _ = smooth_dataset(n=600, seed=8, label_ratio=0.3)
+    m = RewardPropagator(k=16, f=f).fit(t)
+    obs = np.asarray(t.observations[:50]) + 1e-4
+    pred = m.predict(obs, t.actions[:50])
+    assert pred.shape == (50,)
+    np.testing.assert_allclose(pred, m.transduction_[:50], atol=0.5)
+    with pytest.raises(ValueError, match="columns"):
+        m.predict(obs[:, :2], t.actions[:50])
+
+
+def test_slices_solve_each_segment_on_its_own() -> None:
+    t, _ = smooth_dataset(n=300, seed=9, label_ratio=0.3)
+    with warnings.catch_warnings():
+        # a slice's few labels can leave far nodes without a path to a label
+        warnings.simplefilter("ignore", DegenerateInputWarning)
+        m = RewardPropagator(k=10, slice_size=100).fit(t)
+    assert m.diagnostics_["n_slices"] == 3
+    np.testing.assert_array_equal(m.transduction_[t.labelled_mask], t.rewards[t.labelled_mask])
+
+
+def test_degenerate_inputs_warn_and_answer() -> None:
+    t, _ = smooth_dataset(n=50, seed=10)
+    full = t.with_rewards(np.arange(50.0))
+    with pytest.warns(DegenerateInputWarning, match="every reward is given"):
+        m = RewardPropagator(k=5).fit(full)
+    np.testing.assert_array_equal(m.transduction_, np.arange(50.0))
+    const = t.with_rewards(np.where(t.labelled_mask, 2.5, np.nan))
+    with pytest.warns(DegenerateInputWarning, match="equal 2.5"):
+        m = RewardPropagator(k=5).fit(const)
+    assert np.all(m.transduction_ == 2.5)
+    single = t.with_rewards(np.r_[1.25, np.full(49, np.nan)])
+    with pytest.warns(DegenerateInputWarning):
+        m = RewardPropagator(k=5).fit(single)
+    assert np.all(m.transduction_ == 1.25)
+    obs = np.asarray(t.observations).copy()
+    obs[:, 1] = 7.0
+    with pytest.warns(DegenerateInputWarning, match="constant column"):
+        m = RewardPropagator(k=5).fit(
+            Transitions(obs, t.actions, t.rewards, t.terminals, t.timeouts)
+        )
+    assert m.factor_weights_["state[1]"] == 0.0
+    assert np.all(np.isfinite(m.transduction_))
+
+
+def test_same_seed_same_result() -> None:
+    t, _ = smooth_dataset(n=400, seed=11)
+    with warnings.catch_warnings():
+        a = RewardPropagator(k=10, random_state=5).fit(t).transduction_
+        b = RewardPropagator(k=10, random_state=5).fit(t).transduction_
+    np.testing.assert_array_equal(a, b)
