@@ -138,7 +138,7 @@ def test_minari_round_trip_with_dict_observations(tmp_path: Path) -> None:
 
 @pytest.mark.parametrize("name", ["data.csv", "data", "minari:"])
 def test_unknown_format_is_refused(name: str) -> None:
-    with pytest.raises(InputError, match="format|dataset id"):
+    with pytest.raises(InputError, match=r"format|dataset id"):
         parse_location(name)
 
 

@@ -54,8 +54,8 @@ def test_bad_fields_name_the_field(overrides: dict[str, object], field: str, fra
 def test_labelled_key_masks_rewards_and_rejects_nan_given() -> None:
     lab = np.r_[np.ones(5, dtype=bool), np.zeros(5, dtype=bool)]
     t = make(labelled=lab)
-    assert np.isnan(t.rewards[5:]).all()
     assert t.n_labelled == 5
+    assert np.isfinite(t.rewards).all()  # kept: an output carries inferred values there
     rewards = np.r_[np.full(5, np.nan), np.zeros(5)]
     with pytest.raises(InputError) as info:
         make(rewards=rewards, labelled=lab)

@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 import sys
 import time
+import warnings
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 from pathlib import Path
@@ -55,9 +56,38 @@ def _progress(total: int, description: str) -> Iterator[Callable[[str], None]]:
         bar.update(task, completed=total, description="done")
 
 
+@contextmanager
+def _user_warnings() -> Iterator[None]:
+    """Show warnings as one yellow line each (after the progress bar), not as tracebacks."""
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        try:
+            yield
+        finally:
+            seen: set[str] = set()
+            for w in caught:
+                text = str(w.message)
+                if text in seen or issubclass(w.category, DeprecationWarning):
+                    continue
+                seen.add(text)
+                console.print(f"[yellow]warning[/]: {text}")
+
+
 def _fail(exc: Exception) -> None:
     console.print(f"[bold red]error[/]: {exc}")
     raise typer.Exit(code=2)
+
+
+def _command(fn: Callable[..., None]) -> Callable[..., None]:
+    """Register a subcommand whose warnings print as lines (see `_user_warnings`)."""
+    import functools
+
+    @functools.wraps(fn)
+    def wrapper(*args: Any, **kwargs: Any) -> None:
+        with _user_warnings():
+            fn(*args, **kwargs)
+
+    return wrapper
 
 
 def _setup(threads: int | None) -> None:
@@ -72,6 +102,7 @@ ThreadsOpt = Annotated[
 
 
 @app.command()
+@_command
 def infer(
     source: Annotated[str, typer.Argument(metavar="IN", help=".npz, .h5/.hdf5 or minari:ID")],
     target: Annotated[str, typer.Argument(metavar="OUT", help=".npz, .h5/.hdf5 or minari:ID")],
@@ -226,6 +257,7 @@ def _print_report(rep: dict[str, Any]) -> None:
 
 
 @app.command()
+@_command
 def mask(
     source: Annotated[str, typer.Argument(metavar="IN")],
     target: Annotated[str, typer.Argument(metavar="OUT")],
@@ -257,18 +289,22 @@ def mask(
 
 
 @app.command()
+@_command
 def score(
     inferred: Annotated[str, typer.Argument(metavar="OUT", help="the dataset `infer` wrote")],
     truth: Annotated[Path, typer.Argument(metavar="TRUTH", help="the NPZ `mask` wrote")],
     json_out: Annotated[bool, typer.Option("--json", help="print JSON")] = False,
 ) -> None:
     """MSE and Pearson r of the inferred rewards on the transitions that were hidden."""
+    import numpy as np
+
     from rewardprop.data.io import read_arrays_npz, read_dataset
     from rewardprop.data.mask import score_rewards
 
     try:
         data = read_dataset(inferred)
-        result = score_rewards(data.rewards, read_arrays_npz(truth, "TRUTH"))
+        predicted = np.asarray(data.rewards, dtype=np.float64)
+        result = score_rewards(predicted, read_arrays_npz(truth, "TRUTH"))
     except InputError as exc:
         _fail(exc)
     if json_out:
@@ -281,6 +317,7 @@ def score(
 
 
 @app.command("make-dataset")
+@_command
 def make_dataset_cmd(
     task: Annotated[str, typer.Argument(help="metaworld/<name>-v3 or dmc/<domain>-<task>")],
     target: Annotated[str, typer.Argument(metavar="OUT", help=".npz, .h5/.hdf5 or minari:ID")],
@@ -323,6 +360,7 @@ def make_dataset_cmd(
 
 
 @app.command()
+@_command
 def demo(
     out_dir: Annotated[Path, typer.Option("--out", help="folder for the demo's files")] = Path(
         "demo_output"

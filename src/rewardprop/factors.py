@@ -214,7 +214,9 @@ class FactorSpec:
                             raise InputError(
                                 "factors",
                                 f"factor {name!r} names unknown observation key {key!r}",
-                                f"use one of {sorted(field_blocks) or 'no keys (not a Dict observation)'}",
+                                f"use one of {sorted(field_blocks)}"
+                                if field_blocks
+                                else "name keys only for a Dict observation",
                             )
                         lo, hi = field_blocks[key]
                         cols.extend(range(lo, hi))
@@ -341,7 +343,7 @@ def parse_factor_spec(
             keep = [n.strip() for n in names.split(",") if n.strip()]
         method = 1
         base = text
-        if ":" in text and not Path(text).suffix == ".json":
+        if ":" in text and Path(text).suffix != ".json":
             base, meth = text.split(":", 1)
             method = (
                 int(meth.removeprefix("method")) if meth.removeprefix("method").isdigit() else 0

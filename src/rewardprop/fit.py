@@ -315,7 +315,7 @@ def fit_mlp(
     for _ in range(200):  # distil the linear energy first, so training starts from it
         opt.zero_grad()
         loss = torch.mean((mlp.torch_energy(rho) - lin) ** 2)
-        loss.backward()
+        loss.backward()  # type: ignore[no-untyped-call]
         opt.step()
     rv = None if r_val is None else (r_val - mu) / sd
 
@@ -335,7 +335,7 @@ def fit_mlp(
         w = torch.softmax(-mlp.torch_energy(rho), dim=1)
         xi = (w * r_nb).sum(1)
         loss = 0.5 * torch.mean((xi - r_t) ** 2)
-        loss.backward()
+        loss.backward()  # type: ignore[no-untyped-call]
         opt.step()
         if epoch % 25 == 0:
             val = val_mse()

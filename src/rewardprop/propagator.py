@@ -36,6 +36,7 @@ from rewardprop.graph.features import FeatureLayout, build_layout
 from rewardprop.graph.neighbours import BACKENDS, knn, resolve_device
 from rewardprop.seeding import make_rng
 from rewardprop.solve import SOLVERS, SolveResult, harmonic_solve
+from rewardprop.threads import limited_threads
 
 F64 = npt.NDArray[np.float64]
 BoolArray = npt.NDArray[np.bool_]
@@ -54,7 +55,7 @@ class _Param:
 
 
 def _is_int(lo: int) -> Callable[[Any], bool]:
-    return lambda v: isinstance(v, int | np.integer) and not isinstance(v, bool) and v >= lo
+    return lambda v: bool(isinstance(v, int | np.integer) and not isinstance(v, bool) and v >= lo)
 
 
 def _opt_int(lo: int) -> Callable[[Any], bool]:
@@ -237,6 +238,16 @@ class RewardPropagator:
         next_observations: np.ndarray | None = None,
     ) -> RewardPropagator:
         """Fit on a :class:`Transitions` record, or on observations, actions and rewards."""
+        with limited_threads():
+            return self._fit(X, actions, rewards, next_observations)
+
+    def _fit(
+        self,
+        X: Transitions | np.ndarray,
+        actions: np.ndarray | None,
+        rewards: np.ndarray | None,
+        next_observations: np.ndarray | None,
+    ) -> RewardPropagator:
         self._validate_params()
         if isinstance(X, Transitions):
             t = X
@@ -299,8 +310,8 @@ class RewardPropagator:
         given = rewards_all[lab]
         if np.all(given == given[0]):
             warnings.warn(
-                f"all {n_lab} given rewards equal {float(given[0])!r}: every inferred reward is that "
-                "constant (the maximum principle allows nothing else)",
+                f"all {n_lab} given rewards equal {float(given[0])!r}: every inferred reward "
+                "is that constant (the maximum principle allows nothing else)",
                 DegenerateInputWarning,
                 stacklevel=2,
             )
@@ -490,7 +501,7 @@ class RewardPropagator:
             res = knn(
                 scale_columns(X, theta, layout.owner),
                 n_cand,
-                backend=self.neighbours,
+                backend=self.neighbours,  # type: ignore[arg-type]
                 device=device,
                 seed=seed,
                 recall_sample=1000,
@@ -597,9 +608,9 @@ class RewardPropagator:
         theta_full[layout.kept_factors] = first.theta
         self.factor_weights_ = dict(zip(self.factor_names_, map(float, theta_full), strict=True))
         self.theta_ = first.theta
-        self.energy_ = first.fit.energy if first.fit is not None else None
-        if self.energy_ is None:
-            self.energy_ = linear_energy(first.theta)
+        self.energy_: Energy = (
+            first.fit.energy if first.fit is not None else linear_energy(first.theta)
+        )
         self.graph_ = first.graph if len(results) == 1 else None
         self.features_ = X_all
         d = self.diagnostics_
@@ -652,20 +663,21 @@ class RewardPropagator:
         k = min(self.k, self.features_.shape[0])
         linear_p2 = self.f == "linear" and p == 2.0
         n_cand = k if linear_p2 else min(2 * k, self.features_.shape[0])
-        return _predict_from(
-            Xq,
-            self.features_,
-            self.transduction_,
-            self.layout_,
-            p,
-            k,
-            self.energy_,
-            self.theta_,
-            n_cand,
-            self.neighbours,
-            resolve_device(self.device),
-            int(self.random_state or 0),
-        )
+        with limited_threads():
+            return _predict_from(
+                Xq,
+                self.features_,
+                self.transduction_,
+                self.layout_,
+                p,
+                k,
+                self.energy_,
+                self.theta_,
+                n_cand,
+                self.neighbours,
+                resolve_device(self.device),
+                int(self.random_state or 0),
+            )
 
     def transform(self, transitions: Transitions) -> Transitions:
         """The same record with every missing reward filled (given ones unchanged)."""
@@ -710,7 +722,7 @@ def _dense_solve(
     A = np.eye(int(u.sum())) - W[np.ix_(u, u)]
     b = W[np.ix_(u, lab)] @ rewards[lab]
     x = np.linalg.solve(A, b)
-    residual = float(np.linalg.norm(b - A @ x) / max(np.linalg.norm(b), 1e-300))
+    residual = float(np.linalg.norm(b - A @ x)) / max(float(np.linalg.norm(b)), 1e-300)
     lo, hi = float(rewards[lab].min()), float(rewards[lab].max())
     violation = float(max(0.0, lo - x.min(), x.max() - hi))
     values = np.array(rewards, dtype=np.float64)

@@ -17,7 +17,7 @@ def make_rng(seed: int | np.random.Generator | None) -> np.random.Generator:
 def seed_everything(seed: int) -> np.random.Generator:
     """Seed Python, numpy's global state and torch (when imported); return a Generator."""
     random.seed(seed)
-    np.random.seed(seed % (2**32))
+    np.random.seed(seed % (2**32))  # noqa: NPY002 - third-party code draws from the global state
     try:
         import torch
     except ImportError:  # pragma: no cover - torch is a core dependency

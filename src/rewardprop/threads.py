@@ -7,7 +7,9 @@ Small networks and sparse solves ran 10-100x slower with two threads than with o
 
 from __future__ import annotations
 
+import contextlib
 import os
+from collections.abc import Iterator
 
 DEFAULT_THREADS = 1
 
@@ -43,3 +45,21 @@ def set_threads(n: int | None = None, faiss_threads: int | None = None) -> int:
     except ImportError:  # pragma: no cover
         pass
     return n
+
+
+@contextlib.contextmanager
+def limited_threads(n: int | None = None) -> Iterator[int]:
+    """Run a block with torch and BLAS at ``n`` threads (default: :func:`configured_threads`),
+    then restore what was set before. Used around every fit, so that the default holds without
+    changing any global at import time."""
+    n = configured_threads() if n is None else max(1, int(n))
+    import torch
+    from threadpoolctl import threadpool_limits
+
+    before = torch.get_num_threads()
+    torch.set_num_threads(n)
+    try:
+        with threadpool_limits(limits=n, user_api="blas"):
+            yield n
+    finally:
+        torch.set_num_threads(before)

@@ -11,6 +11,7 @@ from rewardprop.data.transitions import Transitions
 from rewardprop.errors import InputError
 from rewardprop.factors import FactorSpec
 from rewardprop.graph.features import FeatureLayout, build_layout
+from rewardprop.threads import limited_threads
 
 F64 = npt.NDArray[np.float64]
 
@@ -22,6 +23,10 @@ class BaselineModel:
     """
 
     def fit(self, t: Transitions) -> BaselineModel:
+        with limited_threads():
+            return self._fit(t)
+
+    def _fit(self, t: Transitions) -> BaselineModel:
         lab = t.labelled_mask
         if not lab.any():
             raise InputError("rewards", "no reward is given", "annotate some transitions")

@@ -362,7 +362,6 @@ def _unflatten_obs(flat: np.ndarray, t: Transitions, space: Any) -> Any:
 
 def _write_minari(t: Transitions, loc: Location) -> None:
     import gymnasium as gym
-    import minari
     from minari.data_collector import EpisodeBuffer
 
     if t.next_observations is None:

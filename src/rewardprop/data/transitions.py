@@ -90,11 +90,12 @@ class Transitions:
     ----------
     observations : ndarray of shape (Z, obs_dim)
     actions : ndarray of shape (Z, act_dim)
-    rewards : ndarray of shape (Z,), float64; NaN where the reward is missing
+    rewards : ndarray of shape (Z,), float64; NaN where the reward is missing (or, in an
+        output, the inferred value where ``labelled`` is False)
     terminals : ndarray of shape (Z,), bool
     timeouts : ndarray of shape (Z,), bool
     next_observations : ndarray of shape (Z, obs_dim) or None
-    labelled : ndarray of shape (Z,), bool; which rewards are given
+    labelled : ndarray of shape (Z,), bool; which rewards are given (default: the finite ones)
     extras : every other array of the source, keyed by its path (``infos/success``), untouched
     observation_fields : names and widths of the observation's keys when it was a Dict
     layouts : dtype and shape of each core array in the source, restored by the writers
@@ -146,7 +147,6 @@ class Transitions:
                     "marks transitions whose reward is NaN as given",
                     "set labelled to False where the reward is missing",
                 )
-            rew = np.where(lab, rew, np.nan)
         term = _as_flags("terminals", self.terminals, n)
         tout = _as_flags("timeouts", self.timeouts, n)
         nxt = None

@@ -63,7 +63,7 @@ def row_chunks(n_rows: int, k: int, n_features: int) -> list[slice]:
 def softmax_neg(energies: F64) -> F64:
     """Row softmax of ``-energies`` (stable)."""
     shifted = energies - energies.min(axis=1, keepdims=True)
-    w = np.exp(-shifted)
+    w: F64 = np.exp(-shifted)
     w /= w.sum(axis=1, keepdims=True)
     return w
 

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import warnings
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 import numpy.typing as npt
@@ -51,7 +52,7 @@ class FeatureLayout:
         observations: np.ndarray,
         actions: np.ndarray,
         next_observations: np.ndarray | None,
-        dtype: type[np.floating] = np.float64,  # type: ignore[type-arg]
+        dtype: type[np.floating[Any]] = np.float64,
     ) -> np.ndarray:
         """The standardised feature matrix (n, n_features) in ``dtype``."""
         arrays = {"obs": observations, "act": actions, "next_obs": next_observations}

@@ -9,7 +9,7 @@ against exact search is measured on a sample.
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Literal
+from typing import Any, Literal
 
 import numpy as np
 import numpy.typing as npt
@@ -68,6 +68,7 @@ def _faiss_search(
 
     d = base.shape[1]
     n = base.shape[0]
+    index: Any
     if backend == "flat":
         index = faiss.IndexFlatL2(d)
     elif backend == "hnsw":
@@ -143,12 +144,10 @@ def knn(
     k_ask = k + 1 if self_search else k
     if k_ask > n:
         raise InputError("k", f"k={k} needs {k_ask} base points but there are {n}", "lower k")
-    chosen = backend
+    chosen: str = backend
     if backend == "auto":
-        if device.startswith("cuda"):
-            chosen = "torch"
-        else:
-            chosen = "flat" if n <= FLAT_LIMIT else "hnsw"
+        exact_cpu = "flat" if n <= FLAT_LIMIT else "hnsw"
+        chosen = "torch" if device.startswith("cuda") else exact_cpu
     if chosen == "torch":
         dist, idx = _torch_search(base32, q32, k_ask, device)
     else:

@@ -1,0 +1,324 @@
+"""Generate offline datasets (D4RL layout) from the simulators, and their dataset cards."""
+
+from __future__ import annotations
+
+import json
+import math
+import platform
+import warnings
+from collections.abc import Callable, Mapping, Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import numpy.typing as npt
+
+from rewardprop.data.transitions import Transitions
+from rewardprop.envs.behaviour import (
+    DMC_NOISE,
+    METAWORLD_NOISE,
+    NoiseComponent,
+    classify_noise,
+    dmc_mixture,
+    make_behaviour,
+    metaworld_mixture,
+)
+from rewardprop.envs.registry import make_env, parse_task_id
+from rewardprop.errors import InputError
+from rewardprop.seeding import make_rng
+
+ProgressCallback = Callable[[int], None]
+
+#: Frames stacked per pixel observation.
+FRAME_STACK = 3
+_SEED_HIGH = 2**31 - 1
+
+
+def behaviour_mixture(task_id: str, checkpoint_dir: str | Path | None = None) -> dict[str, Any]:
+    """The JSON-able description of a task's default behaviour mixture (for :func:`write_card`)."""
+    spec = parse_task_id(task_id)
+    if spec.suite == "metaworld":
+        return metaworld_mixture(spec.name)
+    return dmc_mixture(spec.slug, checkpoint_dir)
+
+
+def make_dataset(
+    task_id: str,
+    n_episodes: int,
+    seed: int,
+    pixels: int | None = None,
+    progress: ProgressCallback | None = None,
+    *,
+    max_steps: int | None = None,
+    checkpoint_dir: str | Path | None = None,
+    noise: Sequence[NoiseComponent] | None = None,
+) -> Transitions:
+    """Roll out a task's behaviour mixture and return the transitions.
+
+    Parameters
+    ----------
+    task_id : ``metaworld/<name>-v3`` or ``dmc/<domain>-<task>`` (see ``list_tasks()``)
+    n_episodes : number of episodes (500 steps each for Meta-World, 1000 for dm_control)
+    seed : the only source of randomness (goals, initial states, noise); the same seed gives
+        identical arrays
+    pixels : also render ``pixels x pixels`` RGB frames, stacked over the last 3 steps, into
+        ``extras["pixels"]`` (uint8, ``(Z, 9, pixels, pixels)``, channels frame-major)
+    progress : called with the number of finished episodes after each episode
+    max_steps : cap on the episode length (for tests and quick looks)
+    checkpoint_dir : folder of dm_control SAC checkpoints (default ``bench/checkpoints``)
+    noise : the behaviour's per-episode noise mixture (default ``METAWORLD_NOISE`` or
+        ``DMC_NOISE``)
+
+    Returns
+    -------
+    Transitions
+        observations / next_observations / actions in float32, rewards in float64 (all given),
+        terminals and timeouts (the last transition of every episode has one of them set),
+        extras (one row per transition): ``noise_std`` (float32, the episode's Gaussian noise
+        std), ``random_action`` (bool, the action was drawn uniformly), ``success`` (bool,
+        Meta-World), ``stage`` (int16, dm_control: the checkpoint's stage number), ``pixels``.
+        dm_control datasets carry ``observation_fields`` in the suite's native key order.
+    """
+    if isinstance(n_episodes, bool) or int(n_episodes) != n_episodes or n_episodes < 1:
+        raise InputError("episodes", f"is {n_episodes!r}", "give a positive number of episodes")
+    n_episodes = int(n_episodes)
+    spec = parse_task_id(task_id)
+    if pixels is not None:
+        from rewardprop.envs.rendering import ensure_headless_gl
+
+        ensure_headless_gl()
+    rng = make_rng(seed)
+    env = make_env(task_id, int(rng.integers(_SEED_HIGH)), max_steps, pixels)
+    try:
+        with warnings.catch_warnings():
+            # Meta-World's scripted policies warn on every clipped action gain.
+            warnings.filterwarnings("ignore", message=".*Constant\\(s\\) may be too high.*")
+            behaviour = make_behaviour(spec, env, checkpoint_dir, noise)
+            return _rollout(env, behaviour, spec.suite, n_episodes, rng, pixels, progress)
+    finally:
+        env.close()
+
+
+def _rollout(
+    env: Any,
+    behaviour: Any,
+    suite: str,
+    n_episodes: int,
+    rng: np.random.Generator,
+    pixels: int | None,
+    progress: ProgressCallback | None,
+) -> Transitions:
+    horizon = int(env.max_episode_steps)
+    cap = n_episodes * horizon
+    d, m = int(env.observation_dim), int(env.action_dim)
+    obs_buf = np.empty((cap + 1, d), dtype=np.float32)
+    nxt_buf = np.empty((cap, d), dtype=np.float32)
+    act_buf = np.empty((cap, m), dtype=np.float32)
+    rew_buf = np.empty(cap, dtype=np.float64)
+    term_buf = np.zeros(cap, dtype=bool)
+    tout_buf = np.zeros(cap, dtype=bool)
+    std_buf = np.empty(cap, dtype=np.float32)
+    stage_buf = np.empty(cap, dtype=np.int16)
+    rand_buf = np.zeros(cap, dtype=bool)
+    succ_buf = np.zeros(cap, dtype=bool)
+    pix_buf = (
+        np.empty((cap, 3 * FRAME_STACK, pixels, pixels), dtype=np.uint8)
+        if pixels is not None
+        else None
+    )
+    is_mw = suite == "metaworld"
+    z = 0
+    for episode in range(n_episodes):
+        plan = behaviour.begin_episode(rng)
+        obs = env.reset()
+        start = z
+        if pix_buf is not None:
+            frame = env.render().transpose(2, 0, 1)
+            stack = [frame] * FRAME_STACK
+        for t in range(horizon):
+            action = behaviour.act(obs, t)
+            nxt, reward, terminated, truncated, info = env.step(action)
+            obs_buf[z] = obs
+            act_buf[z] = action
+            nxt_buf[z] = nxt
+            rew_buf[z] = reward
+            if is_mw:
+                succ_buf[z] = info["success"]
+            if pix_buf is not None:
+                pix_buf[z] = np.concatenate(stack, axis=0)
+                stack = [*stack[1:], env.render().transpose(2, 0, 1)]
+            z += 1
+            if terminated or truncated:
+                term_buf[z - 1] = terminated
+                tout_buf[z - 1] = not terminated
+                break
+            obs = nxt
+        else:  # pragma: no cover - the wrappers truncate at the horizon
+            tout_buf[z - 1] = True
+        std_buf[start:z] = plan.noise_std
+        rand_buf[start:z] = behaviour.random_steps[: z - start]
+        stage_buf[start:z] = plan.stage
+        if progress is not None:
+            progress(episode + 1)
+    extras: dict[str, np.ndarray] = {
+        "noise_std": std_buf[:z].copy(),
+        "random_action": rand_buf[:z].copy(),
+    }
+    if is_mw:
+        extras["success"] = succ_buf[:z].copy()
+    else:
+        extras["stage"] = stage_buf[:z].copy()
+    if pix_buf is not None:
+        extras["pixels"] = pix_buf[:z] if z == cap else pix_buf[:z].copy()
+    return Transitions(
+        observations=obs_buf[:z].copy(),
+        actions=act_buf[:z].copy(),
+        rewards=rew_buf[:z].copy(),
+        terminals=term_buf[:z].copy(),
+        timeouts=tout_buf[:z].copy(),
+        next_observations=nxt_buf[:z].copy(),
+        extras=extras,
+        observation_fields=env.observation_fields,
+    )
+
+
+# dataset card ---------------------------------------------------------------------------
+
+
+def _version() -> str:
+    try:
+        import rewardprop
+
+        return str(getattr(rewardprop, "__version__", "0.1.0"))
+    except ImportError:  # pragma: no cover
+        return "0.1.0"
+
+
+def card_path(path: str | Path) -> Path:
+    """Where the card of a dataset file goes: ``<stem>.card.json`` beside it."""
+    p = Path(path)
+    if p.name.endswith(".card.json"):
+        return p
+    return p.with_name(f"{p.stem}.card.json")
+
+
+def _finite(x: float) -> float | None:
+    return float(x) if math.isfinite(x) else None
+
+
+def summarise(
+    transitions: Transitions, components: tuple[NoiseComponent, ...] | None = None
+) -> dict[str, Any]:
+    """Episode count, returns and success rate of a generated dataset."""
+    ids = transitions.episode_ids()
+    n_ep = int(ids[-1]) + 1
+    rewards = np.asarray(transitions.rewards, dtype=np.float64)
+    returns = np.bincount(ids, weights=np.nan_to_num(rewards), minlength=n_ep)
+    lengths = np.bincount(ids, minlength=n_ep)
+    out: dict[str, Any] = {
+        "episodes": n_ep,
+        "transitions": transitions.n_transitions,
+        "episode_length_mean": float(lengths.mean()),
+        "rewards_given": transitions.n_labelled,
+        "return_mean": _finite(float(returns.mean())),
+        "return_std": _finite(float(returns.std())),
+        "return_min": _finite(float(returns.min())),
+        "return_max": _finite(float(returns.max())),
+        "reward_min": _finite(float(np.nanmin(rewards))) if transitions.n_labelled else None,
+        "reward_max": _finite(float(np.nanmax(rewards))) if transitions.n_labelled else None,
+    }
+    if transitions.n_labelled < transitions.n_transitions:
+        out["returns_note"] = "missing rewards counted as 0 in the returns"
+    success = transitions.extras.get("success")
+    ep_success = None
+    if success is not None:
+        ep_success = np.bincount(ids, weights=np.asarray(success, dtype=np.float64)) > 0
+        out["success_rate"] = float(ep_success.mean())
+        out["successful_episodes"] = int(ep_success.sum())
+    std = transitions.extras.get("noise_std")
+    if std is not None and components:
+        starts = np.flatnonzero(np.r_[True, ids[1:] != ids[:-1]])
+        ep_std = np.asarray(std, dtype=np.float64)[starts]
+        per: list[dict[str, Any]] = []
+        for k, comp in enumerate(components):
+            sel = np.asarray([classify_noise(s, components) == k for s in ep_std])
+            row: dict[str, Any] = {"name": comp.name, "episodes": int(sel.sum())}
+            if sel.any():
+                row["return_mean"] = float(returns[sel].mean())
+                if ep_success is not None:
+                    row["success_rate"] = float(ep_success[sel].mean())
+            per.append(row)
+        out["by_component"] = per
+    stage = transitions.extras.get("stage")
+    if stage is not None:
+        starts = np.flatnonzero(np.r_[True, ids[1:] != ids[:-1]])
+        ep_stage = np.asarray(stage)[starts]
+        out["by_stage"] = [
+            {
+                "stage": int(s),
+                "episodes": int((ep_stage == s).sum()),
+                "return_mean": float(returns[ep_stage == s].mean()),
+            }
+            for s in np.unique(ep_stage)
+        ]
+    return out
+
+
+def write_card(
+    path: str | Path,
+    transitions: Transitions,
+    task_id: str,
+    seed: int,
+    mixture: Mapping[str, Any] | None,
+    seconds: float,
+) -> Path:
+    """Write the dataset card (JSON) beside a dataset file and return its path.
+
+    Parameters
+    ----------
+    path : the dataset file (the card goes to ``<stem>.card.json`` beside it) or the card path
+    transitions : the generated dataset
+    task_id, seed : what :func:`make_dataset` was called with
+    mixture : the behaviour description, e.g. :func:`behaviour_mixture` (None: the default's)
+    seconds : generation wall time
+    """
+    spec = parse_task_id(task_id)
+    if mixture is None:
+        mixture = behaviour_mixture(task_id)
+    components = METAWORLD_NOISE if spec.suite == "metaworld" else DMC_NOISE
+    from rewardprop.envs.registry import preset_for
+
+    card: dict[str, Any] = {
+        "task": spec.task_id,
+        "seed": int(seed),
+        "generator": "rewardprop.envs.make_dataset",
+        "generator_version": _version(),
+        "policy_mixture": dict(mixture),
+        **summarise(transitions, components),
+        "observation_dim": transitions.obs_dim,
+        "action_dim": transitions.act_dim,
+        "factor_preset": preset_for(task_id),
+        "observation_fields": (
+            [list(f) for f in transitions.observation_fields]
+            if transitions.observation_fields
+            else None
+        ),
+        "extras": {k: f"{v.dtype} {tuple(v.shape)}" for k, v in transitions.extras.items()},
+        "generation_seconds": round(float(seconds), 3),
+        "machine": {"python": platform.python_version(), "platform": platform.platform()},
+    }
+    out = card_path(path)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    out.write_text(json.dumps(card, indent=2, default=_json_default) + "\n")
+    return out
+
+
+def _json_default(obj: object) -> Any:
+    if isinstance(obj, np.generic):
+        return obj.item()
+    if isinstance(obj, np.ndarray):
+        arr: npt.NDArray[Any] = obj
+        return arr.tolist()
+    if isinstance(obj, Path):
+        return str(obj)
+    raise TypeError(f"not JSON serialisable: {type(obj).__name__}")

@@ -1,0 +1,191 @@
+"""Every subcommand on tiny budgets, and bad input through the CLI: error, exit code, no file."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+from typer.testing import CliRunner
+
+from helpers import smooth_dataset
+from rewardprop.cli import app
+from rewardprop.data.io import read_dataset, write_dataset
+from rewardprop.errors import DegenerateInputWarning
+
+runner = CliRunner()
+
+
+def run(*args: str) -> tuple[int, str]:
+    result = runner.invoke(app, [str(a) for a in args])
+    return result.exit_code, result.output
+
+
+@pytest.fixture
+def dataset(tmp_path: Path) -> Path:
+    t, _ = smooth_dataset(n=300, label_ratio=1.0, seed=3)
+    path = tmp_path / "full.npz"
+    write_dataset(t, path)
+    return path
+
+
+def test_mask_infer_score_round_trip(tmp_path: Path, dataset: Path) -> None:
+    masked, truth, out, rep = (tmp_path / n for n in ("m.npz", "t.npz", "o.h5", "r.json"))
+    code, text = run("mask", dataset, masked, "--ratio", "0.2", "--truth", truth, "--seed", "1")
+    assert code == 0, text
+    assert "kept 60 of 300" in text
+    code, text = run("infer", masked, out, "--k", "8", "--report", rep)
+    assert code == 0, text
+    assert "held-out accuracy" in text
+    report = json.loads(rep.read_text())
+    assert report["n_inferred"] == 240
+    assert report["validation"]["n"] == 12
+    code, text = run("score", out, truth, "--json")
+    assert code == 0, text
+    scores = json.loads(text)
+    assert scores["n_hidden"] == 240
+    assert scores["mse"] < scores["true_variance"]
+    filled = read_dataset(out)
+    given = read_dataset(masked)
+    np.testing.assert_array_equal(
+        filled.rewards[given.labelled_mask], given.rewards[given.labelled_mask]
+    )
+
+
+@pytest.mark.parametrize(
+    "options",
+    [
+        ["--exact"],
+        ["--slice-size", "150"],
+        ["--norm", "1.5", "--factors", "method2"],
+        ["--solver", "gmres", "--next-obs"],
+        ["--f", "mlp"],
+    ],
+)
+def test_infer_options(tmp_path: Path, dataset: Path, options: list[str]) -> None:
+    masked = tmp_path / "m.npz"
+    assert run("mask", dataset, masked, "--ratio", "0.3", "--truth", tmp_path / "t.npz")[0] == 0
+    code, text = run("infer", masked, tmp_path / "o.npz", "--k", "8", *options)
+    assert code == 0, text
+    assert (tmp_path / "o.npz").exists()
+
+
+def _bad_file(tmp_path: Path, name: str, **arrays: np.ndarray) -> Path:
+    path = tmp_path / name
+    np.savez(path, **arrays)
+    return path
+
+
+def _arrays(n: int = 40) -> dict[str, np.ndarray]:
+    g = np.random.default_rng(0)
+    rewards = g.normal(size=n)
+    rewards[::2] = np.nan
+    return {
+        "observations": g.normal(size=(n, 3)),
+        "actions": g.normal(size=(n, 2)),
+        "rewards": rewards,
+    }
+
+
+BAD_INPUTS = {
+    "empty": (
+        {"observations": np.zeros((0, 3)), "actions": np.zeros((0, 2)), "rewards": np.zeros(0)},
+        [],
+        "observations",
+    ),
+    "lengths": ({**_arrays(), "actions": np.zeros((39, 2))}, [], "actions"),
+    "nan_obs": ({**_arrays(), "observations": np.full((40, 3), np.nan)}, [], "observations"),
+    "inf_act": ({**_arrays(), "actions": np.full((40, 2), np.inf)}, [], "actions"),
+    "no_labels": ({**_arrays(), "rewards": np.full(40, np.nan)}, [], "rewards"),
+    "strings": ({**_arrays(), "observations": np.array([["x"] * 3] * 40)}, [], "observations"),
+    "bad_factor": (_arrays(), ["--factors", "columns@nothing"], "factors"),
+    "bad_preset": (_arrays(), ["--factors", "atari"], "factors"),
+    "k_too_big": (_arrays(), ["--k", "40"], "k"),
+    "bad_norm": (_arrays(), ["--norm", "3"], "norm"),
+}
+
+
+@pytest.mark.parametrize("case", sorted(BAD_INPUTS))
+def test_bad_input_fails_cleanly(tmp_path: Path, case: str) -> None:
+    arrays, options, field = BAD_INPUTS[case]
+    src = _bad_file(tmp_path, "in.npz", **arrays)
+    before = src.read_bytes()
+    out = tmp_path / "out.npz"
+    code, text = run("infer", src, out, "--k", "4", *options)
+    assert code == 2, text
+    assert f"{field}:" in text
+    assert "Fix:" in text
+    assert not out.exists()
+    assert src.read_bytes() == before
+    assert [p.name for p in tmp_path.iterdir()] == ["in.npz"]  # no temporary left behind
+
+
+def test_bad_factor_file_and_columns(tmp_path: Path) -> None:
+    src = _bad_file(tmp_path, "in.npz", **_arrays())
+    spec = tmp_path / "f.json"
+    spec.write_text(json.dumps({"state": {"hand": [0, 9]}}))
+    code, text = run("infer", src, tmp_path / "o.npz", "--k", "4", "--factors", spec)
+    assert code == 2
+    assert "out of range" in text or "columns" in text
+
+
+def test_unreadable_and_unknown_files(tmp_path: Path) -> None:
+    bad = tmp_path / "in.npz"
+    bad.write_text("garbage")
+    code, text = run("infer", bad, tmp_path / "o.npz")
+    assert code == 2
+    assert "cannot read" in text
+    code, text = run("infer", tmp_path / "in.csv", tmp_path / "o.npz")
+    assert code == 2
+    assert "format" in text
+    assert not (tmp_path / "o.npz").exists()
+
+
+def test_every_reward_given_warns_and_copies(tmp_path: Path, dataset: Path) -> None:
+    out = tmp_path / "o.npz"
+    code, text = run("infer", dataset, out, "--k", "4")
+    assert code == 0, text
+    assert "every reward is given" in text
+    np.testing.assert_array_equal(read_dataset(out).rewards, read_dataset(dataset).rewards)
+
+
+def test_infer_refuses_to_overwrite_its_input(dataset: Path) -> None:
+    code, text = run("infer", dataset, dataset)
+    assert code == 2
+    assert "never modified" in text
+
+
+@pytest.mark.sim
+def test_demo_and_make_dataset(tmp_path: Path) -> None:
+    from rewardprop.demo import run_demo
+
+    with pytest.warns(DegenerateInputWarning, match="constant column"):
+        # Meta-World's drawer task has no second object: those columns are all zero
+        report = run_demo(tmp_path / "demo", episodes=3, max_steps=60)
+    assert (tmp_path / "demo" / "pred_vs_true.png").stat().st_size > 1000
+    assert report["transitions"] == 180
+    code, text = run(
+        "make-dataset",
+        "metaworld/reach-v3",
+        tmp_path / "r.h5",
+        "--episodes",
+        "2",
+        "--max-steps",
+        "30",
+    )
+    assert code == 0, text
+    t = read_dataset(tmp_path / "r.h5")
+    assert len(t) == 60
+    assert (tmp_path / "r.card.json").exists()
+    code, text = run("make-dataset", "metaworld/no-such-task-v3", tmp_path / "x.npz")
+    assert code == 2
+    assert not (tmp_path / "x.npz").exists()
+
+
+@pytest.mark.sim
+def test_demo_command(tmp_path: Path) -> None:
+    code, text = run("demo", "--out", tmp_path / "d", "--episodes", "2")
+    assert code == 0, text
+    assert "k-NN regression" in text
+    assert (tmp_path / "d" / "report.json").exists()

@@ -1,0 +1,93 @@
+"""Hypothesis properties of the estimator on random data drawn from seeds."""
+
+from __future__ import annotations
+
+import warnings
+
+import numpy as np
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+
+from rewardprop.data.transitions import Transitions
+from rewardprop.errors import DegenerateInputWarning
+from rewardprop.propagator import RewardPropagator
+
+SETTINGS = settings(max_examples=15, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+
+
+def draw(seed: int, n: int, ratio: float) -> Transitions:
+    g = np.random.default_rng(seed)
+    obs = g.normal(size=(n, 3))
+    act = g.uniform(-1, 1, size=(n, 2))
+    reward = np.sin(2 * obs[:, 0]) + obs[:, 1] * act[:, 0] + 0.1 * g.normal(size=n)
+    lab = g.random(n) < ratio
+    lab[:2] = True
+    z = np.zeros(n, dtype=bool)
+    return Transitions(obs, act, np.where(lab, reward, np.nan), z, z)
+
+
+def fit(t: Transitions, **kw: object) -> RewardPropagator:
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", DegenerateInputWarning)
+        return RewardPropagator(k=8, fit_rounds=1, **kw).fit(t)  # type: ignore[arg-type]
+
+
+seeds = st.integers(0, 2**31 - 1)
+sizes = st.integers(30, 120)
+ratios = st.floats(0.05, 0.6)
+
+
+@SETTINGS
+@given(seeds, sizes, ratios)
+def test_given_rewards_come_back_bit_for_bit(seed: int, n: int, ratio: float) -> None:
+    t = draw(seed, n, ratio)
+    out = fit(t).transform(t)
+    lab = t.labelled_mask
+    assert np.array_equal(out.rewards[lab].view(np.uint64), t.rewards[lab].view(np.uint64))
+    assert np.array_equal(out.labelled_mask, lab)
+    assert np.all(np.isfinite(out.rewards))
+
+
+@SETTINGS
+@given(seeds, sizes, ratios)
+def test_maximum_principle(seed: int, n: int, ratio: float) -> None:
+    t = draw(seed, n, ratio)
+    m = fit(t)
+    given_r = t.rewards[t.labelled_mask]
+    assert m.transduction_.min() >= given_r.min()
+    assert m.transduction_.max() <= given_r.max()
+
+
+@SETTINGS
+@given(seeds, sizes, ratios, st.randoms(use_true_random=False))
+def test_permutation_equivariance(seed: int, n: int, ratio: float, rnd: object) -> None:
+    t = draw(seed, n, ratio)
+    perm = np.random.default_rng(seed + 1).permutation(n)
+    z = np.zeros(n, dtype=bool)
+    tp = Transitions(t.observations[perm], t.actions[perm], t.rewards[perm], z, z)
+    a = fit(t, validation_fraction=0.0).transduction_
+    b = fit(tp, validation_fraction=0.0).transduction_
+    np.testing.assert_allclose(b, a[perm], atol=1e-6)
+
+
+@SETTINGS
+@given(
+    seeds, sizes, ratios, st.floats(-50, 50).filter(lambda x: abs(x) > 1e-2), st.floats(-100, 100)
+)
+def test_affine_equivariance_with_weights_fixed(
+    seed: int, n: int, ratio: float, scale: float, shift: float
+) -> None:
+    t = draw(seed, n, ratio)
+    weights = fit(t).factor_weights_
+    moved = t.with_rewards(scale * t.rewards + shift)
+    a = fit(t, factor_weights=weights).transduction_
+    b = fit(moved, factor_weights=weights).transduction_
+    np.testing.assert_allclose(b, scale * a + shift, rtol=1e-7, atol=1e-7 * (abs(shift) + 1))
+
+
+@SETTINGS
+@given(seeds, sizes, ratios, st.floats(-1e3, 1e3))
+def test_constant_rewards_give_a_constant(seed: int, n: int, ratio: float, c: float) -> None:
+    t = draw(seed, n, ratio)
+    const = t.with_rewards(np.where(t.labelled_mask, c, np.nan))
+    assert np.all(fit(const).transduction_ == c)
