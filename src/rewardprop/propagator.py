@@ -29,6 +29,7 @@ from rewardprop.graph.edges import (
     check_norm,
     edge_energies,
     linear_energy,
+    row_chunks,
     softmax_neg,
     top_k_by_energy,
 )
@@ -489,12 +490,9 @@ class RewardPropagator:
                     f"exact mode builds a dense {Z} x {Z} matrix ({8 * Z * Z / 2**30:.1f} GiB)",
                     f"use the default sparse mode, or slice_size <= {EXACT_LIMIT}",
                 )
-            others = np.array([np.r_[0:i, i + 1 : Z] for i in range(Z)], dtype=np.int64)
-            e = edge_energies(X, X, others, layout.factor_starts, p, energy)
-            W = np.zeros((Z, Z))
-            np.put_along_axis(W, others, softmax_neg(e), axis=1)
             self.diagnostics_["neighbour_backend"] = "dense"
-            return W
+            linear = theta if self.f == "linear" else None
+            return dense_weights(X, layout, p, energy, linear_theta=linear)
         linear_p2 = self.f == "linear" and p == 2.0
         n_cand = min(self.k if linear_p2 else 2 * self.k, Z - 1)
         with self._stage("neighbours"):
@@ -706,17 +704,60 @@ class _BlockResult:
     graph: sp.csr_matrix | None
 
 
+def dense_weights(
+    X: np.ndarray,
+    layout: FeatureLayout,
+    p: float,
+    energy: Energy,
+    linear_theta: F64 | None = None,
+) -> F64:
+    """The full Z x Z row-softmax W of the paper (W_ii = 0), filled in row chunks in place.
+
+    With the linear energy and p = 2 (``linear_theta`` given) the energies are squared
+    distances in the theta-scaled space, computed by matrix products; otherwise factor by
+    factor.
+    """
+    Z = X.shape[0]
+    W = np.empty((Z, Z))
+    all_nodes = np.arange(Z)
+    if linear_theta is not None and p == 2.0:
+        Xs = np.asarray(X, dtype=np.float64) * np.sqrt(linear_theta)[layout.owner]
+        sq = np.einsum("ij,ij->i", Xs, Xs)
+        chunks = [slice(a, min(Z, a + 1024)) for a in range(0, Z, 1024)]
+    else:
+        chunks = row_chunks(Z, Z, X.shape[1])
+    for sl in chunks:
+        rows = np.arange(sl.start, sl.stop)
+        if linear_theta is not None and p == 2.0:
+            e = np.maximum(sq[sl, None] + sq[None, :] - 2.0 * (Xs[sl] @ Xs.T), 0.0)
+        else:
+            nbrs = np.broadcast_to(all_nodes, (rows.size, Z))
+            e = edge_energies(X[sl], X, nbrs, layout.factor_starts, p, energy)
+        e[np.arange(rows.size), rows] = np.inf  # no self-loop
+        W[sl] = softmax_neg(e)
+    return W
+
+
+def _dense_reaching_nodes(W: F64, targets: BoolArray) -> BoolArray:
+    """Nodes with a path of non-zero weights to a target, by frontier expansion on dense W."""
+    reach = targets.copy()
+    frontier = np.flatnonzero(targets)
+    while frontier.size:
+        new = ~reach & (W[:, frontier] > 0).any(axis=1)
+        reach |= new
+        frontier = np.flatnonzero(new)
+    return reach
+
+
 def _dense_solve(
     W: np.ndarray, lab: BoolArray, rewards: F64, fallback: Callable[[BoolArray], F64]
 ) -> SolveResult:
     """The paper's closed form ``R_U = inv(I - W_UU) W_UL R_L`` on a dense W."""
-    from rewardprop.solve import reaching_nodes
-
-    Ws = sp.csr_matrix(W)
     # paper-faithful: only exact zeros (exp underflow) cut a path
-    reach = reaching_nodes(Ws, lab, min_weight=0.0)
+    reach = _dense_reaching_nodes(W, lab)
     if np.any(~lab & ~reach):
-        # exp underflow cut every path: fall back to the sparse solver, which handles it
+        # exp underflow cut every path: the sparse solver handles such components
+        Ws = sp.csr_matrix(W)
         return harmonic_solve(Ws, lab, rewards, fallback(lab), solver="direct")
     u = ~lab
     A = np.eye(int(u.sum())) - W[np.ix_(u, u)]
@@ -733,8 +774,9 @@ def _dense_solve(
 def _preset_hint(t: Transitions) -> str | None:
     task = t.metadata.get("task")
     if task is None:
-        attrs = t.metadata.get("hdf5_attrs", {}).get("", {})
-        task = attrs.get("task")
+        task = t.metadata.get("hdf5_attrs", {}).get("", {}).get("task")
+    if task is None and "task" in t.extras and np.ndim(t.extras["task"]) == 0:
+        task = t.extras["task"].item()
     if isinstance(task, bytes):
         task = task.decode()
     return str(task) if task else None

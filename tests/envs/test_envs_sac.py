@@ -10,8 +10,8 @@ import numpy as np
 import pytest
 import torch
 
-from rewardprop.envs import make_dataset
-from rewardprop.envs.behaviour import stage_paths
+from rewardprop.envs import DMC_BENCHMARK_TASKS, make_dataset, make_env
+from rewardprop.envs.behaviour import NumpyActor, default_checkpoint_dir, stage_paths
 from rewardprop.envs.sac import SAC, ReplayBuffer, SACConfig, train
 from rewardprop.errors import InputError
 
@@ -76,3 +76,19 @@ def test_tiny_training_run_and_resume(tmp_path: Path) -> None:
     t = make_dataset("dmc/cartpole-swingup", 2, seed=0, max_steps=10, checkpoint_dir=ck)
     assert t.n_transitions == 20
     assert set(np.unique(t.extras["stage"])) <= {1, 2}
+
+
+@pytest.mark.parametrize("task", DMC_BENCHMARK_TASKS)
+def test_committed_checkpoints_fit_their_task(task: str) -> None:
+    slug = task.split("/", 1)[1]
+    paths = stage_paths(slug)
+    if not paths:
+        pytest.skip(f"no checkpoints for {task} in {default_checkpoint_dir()}")
+    env = make_env(task, 0)
+    for p in paths:
+        assert p.stat().st_size < 1_000_000
+        actor = NumpyActor.load(p)
+        assert (actor.obs_dim, actor.act_dim) == (env.observation_dim, env.action_dim)
+        a = actor(env.reset())
+        assert a.shape == (env.action_dim,)
+        assert np.all(np.abs(a) <= 1.0)

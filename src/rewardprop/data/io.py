@@ -485,11 +485,18 @@ def write_dataset(t: Transitions, target: str | Path | Location) -> Location:
         return loc
     assert loc.path is not None
     arrays = arrays_from_transitions(t)
+    attrs = {name: dict(values) for name, values in t.metadata.get("hdf5_attrs", {}).items()}
+    task = t.metadata.get("task")
     with _atomic_path(loc.path) as tmp:
         if loc.format == "npz":
+            if task is not None and "task" not in arrays:
+                # NPZ has no attributes: the task id (for `--factors preset`) is a 0-d string
+                arrays["task"] = np.array(str(task))
             _write_npz(arrays, tmp)
         else:
-            _write_hdf5(arrays, tmp, t.metadata.get("hdf5_attrs", {}))
+            if task is not None:
+                attrs.setdefault("", {})["task"] = str(task)
+            _write_hdf5(arrays, tmp, attrs)
     return loc
 
 
