@@ -17,8 +17,6 @@ import time
 import warnings
 from pathlib import Path
 
-import numpy as np
-
 from rewardprop.data.mask import mask_rewards, score_rewards
 from rewardprop.envs import make_dataset
 from rewardprop.errors import DegenerateInputWarning
@@ -73,8 +71,10 @@ def main() -> None:
                         "seconds": seconds,
                     }
                 )
-                print({k: (round(v, 4) if isinstance(v, float) else v) for k, v in rows[-1].items()},
-                      flush=True)
+                print(
+                    {k: (round(v, 4) if isinstance(v, float) else v) for k, v in rows[-1].items()},
+                    flush=True,
+                )
     RESULTS.mkdir(exist_ok=True)
     with (RESULTS / "core_accuracy.csv").open("w", newline="") as fh:
         writer = csv.DictWriter(fh, fieldnames=list(rows[0]))

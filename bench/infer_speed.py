@@ -94,6 +94,8 @@ def main() -> None:
         f"Machine: {platform.machine()}, {os.cpu_count()} cores, Python "
         f"{platform.python_version()}, one torch/BLAS thread, FAISS on every core.",
         "",
+        "Stage columns are seconds; `graph_s` includes `neighbours_s` (the graph's k-NN search).",
+        "",
         "| " + " | ".join(cols) + " |",
         "|" + "---|" * len(cols),
     ]

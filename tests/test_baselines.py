@@ -1,11 +1,13 @@
 from __future__ import annotations
 
+import warnings
+
 import numpy as np
 import pytest
 
 from helpers import smooth_dataset
-from rewardprop.baselines import KNNRewards
-from rewardprop.errors import InputError
+from rewardprop.baselines import KNNRewards, make_method
+from rewardprop.errors import DegenerateInputWarning, InputError
 
 
 def test_knn_beats_zero_fill_and_keeps_given_rewards() -> None:
@@ -27,3 +29,29 @@ def test_knn_rejects_bad_input() -> None:
         KNNRewards().fit(t.with_rewards(np.full(50, np.nan)))
     with pytest.raises(InputError):
         KNNRewards(weights="gaussian").fit(t)
+
+
+@pytest.mark.parametrize("name", ["knn", "mlp", "gaussian_lp", "tgr", "phi_gcn", "train"])
+def test_each_method_beats_zero_fill_on_a_smooth_reward(name: str) -> None:
+    t, true = smooth_dataset(n=1000, seed=2, label_ratio=0.2, episode_len=20)
+    hidden = ~t.labelled_mask
+    zero = np.mean(true[hidden] ** 2)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", DegenerateInputWarning)
+        m = make_method(name, random_state=0).fit(t)
+    mse = np.mean((m.transduction_[hidden] - true[hidden]) ** 2)
+    assert mse < zero, (name, mse, zero)
+    np.testing.assert_array_equal(m.transduction_[~hidden], t.rewards[~hidden])
+    assert m.validation_["n"] > 0
+    again = make_method(name, random_state=0)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", DegenerateInputWarning)
+        np.testing.assert_array_equal(again.fit(t).transduction_, m.transduction_)
+
+
+def test_zero_fill_and_unknown_method() -> None:
+    t, _ = smooth_dataset(n=100, seed=3)
+    m = make_method("zero").fit(t)
+    assert np.all(m.transduction_[~t.labelled_mask] == 0.0)
+    with pytest.raises(InputError, match="unknown method"):
+        make_method("magic")

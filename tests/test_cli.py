@@ -189,3 +189,19 @@ def test_demo_command(tmp_path: Path) -> None:
     assert code == 0, text
     assert "k-NN regression" in text
     assert (tmp_path / "d" / "report.json").exists()
+
+
+@pytest.mark.parametrize("method", ["knn", "mlp", "gaussian_lp", "zero", "tgr", "phi_gcn"])
+def test_infer_with_each_baseline(tmp_path: Path, dataset: Path, method: str) -> None:
+    masked, truth, out = tmp_path / "m.npz", tmp_path / "t.npz", tmp_path / "o.npz"
+    assert run("mask", dataset, masked, "--ratio", "0.3", "--truth", truth)[0] == 0
+    code, text = run("infer", masked, out, "--method", method)
+    assert code == 0, text
+    code, text = run("score", out, truth, "--json")
+    assert code == 0, text
+
+
+def test_unknown_method(tmp_path: Path, dataset: Path) -> None:
+    code, text = run("infer", dataset, tmp_path / "o.npz", "--method", "magic")
+    assert code == 2
+    assert "method:" in text

@@ -106,6 +106,13 @@ ThreadsOpt = Annotated[
 def infer(
     source: Annotated[str, typer.Argument(metavar="IN", help=".npz, .h5/.hdf5 or minari:ID")],
     target: Annotated[str, typer.Argument(metavar="OUT", help=".npz, .h5/.hdf5 or minari:ID")],
+    method: Annotated[
+        str,
+        typer.Option(
+            help="train (TRAIN, the default) or a baseline: knn, mlp, gaussian_lp, zero, tgr, "
+            "phi_gcn"
+        ),
+    ] = "train",
     factors: Annotated[
         str,
         typer.Option(
@@ -135,6 +142,7 @@ def infer(
 ) -> None:
     """Infer every missing reward of IN and write the filled dataset to OUT."""
     _setup(threads)
+    from rewardprop.baselines import make_method
     from rewardprop.data.io import parse_location, read_dataset, write_dataset
     from rewardprop.propagator import RewardPropagator
 
@@ -148,21 +156,27 @@ def infer(
             t0 = time.perf_counter()
             data = read_dataset(src_loc)
             read_s = time.perf_counter() - t0
-            model = RewardPropagator(
-                factors=factors,
-                k=k,
-                norm=norm,
-                f=f,
-                solver=solver,
-                exact=exact,
-                slice_size=slice_size,
-                validation_fraction=validation,
-                neighbours=neighbours,
-                next_observations=next_obs,
-                random_state=seed,
-                device=device,
-                progress=stage,
-            )
+            model: Any
+            if method == "train":
+                model = RewardPropagator(
+                    factors=factors,
+                    k=k,
+                    norm=norm,
+                    f=f,
+                    solver=solver,
+                    exact=exact,
+                    slice_size=slice_size,
+                    validation_fraction=validation,
+                    neighbours=neighbours,
+                    next_observations=next_obs,
+                    random_state=seed,
+                    device=device,
+                    progress=stage,
+                )
+            else:
+                model = make_method(method, random_state=seed)
+                model.validation_fraction = validation
+                stage(f"fit {method}")
             model.fit(data)
             stage("write")
             t0 = time.perf_counter()
@@ -192,10 +206,12 @@ def _json_default(obj: object) -> Any:
 def _report(
     model: Any, data: Any, source: str, target: str, read_s: float, write_s: float, total: float
 ) -> dict[str, Any]:
-    seconds = dict(model.diagnostics_.get("seconds", {}))
+    diagnostics = getattr(model, "diagnostics_", {})
+    seconds = dict(diagnostics.get("seconds", {}))
     seconds.update(read=read_s, write=write_s, total=total)
     params = {k: v for k, v in model.get_params().items() if k != "progress"}
     return {
+        "method": type(model).__name__,
         "input": source,
         "output": target,
         "n_transitions": len(data),
@@ -203,12 +219,12 @@ def _report(
         "n_inferred": len(data) - data.n_labelled,
         "params": params,
         "validation": model.validation_,
-        "factor_weights": model.factor_weights_,
-        "n_iter": model.n_iter_,
-        "residual": model.residual_,
-        "solver": model.solver_,
-        "n_unreachable": model.n_unreachable_,
-        "diagnostics": {k: v for k, v in model.diagnostics_.items() if k != "seconds"},
+        "factor_weights": getattr(model, "factor_weights_", {}),
+        "n_iter": getattr(model, "n_iter_", None),
+        "residual": getattr(model, "residual_", None),
+        "solver": getattr(model, "solver_", None),
+        "n_unreachable": getattr(model, "n_unreachable_", None),
+        "diagnostics": {k: v for k, v in diagnostics.items() if k != "seconds"},
         "seconds": seconds,
     }
 
@@ -234,11 +250,14 @@ def _print_report(rep: dict[str, Any]) -> None:
         )
     else:
         table.add_row("held-out accuracy", "not estimated (too few given rewards)")
-    table.add_row(
-        "solve",
-        f"{rep['solver']}, {rep['n_iter']} iterations, relative residual {_fmt(rep['residual'])}",
-    )
-    table.add_row("unreachable nodes", str(rep["n_unreachable"]))
+    table.add_row("method", rep["method"])
+    if rep["solver"] is not None:
+        table.add_row(
+            "solve",
+            f"{rep['solver']}, {rep['n_iter']} iterations, "
+            f"relative residual {_fmt(rep['residual'])}",
+        )
+        table.add_row("unreachable nodes", str(rep["n_unreachable"]))
     d = rep["diagnostics"]
     if "neighbour_backend" in d:
         recall = d.get("neighbour_recall")
@@ -250,7 +269,8 @@ def _print_report(rep: dict[str, Any]) -> None:
     if d.get("fit_mean_max_weight") is not None:
         table.add_row("fit", f"mean largest edge weight {_fmt(d['fit_mean_max_weight'])}")
     top = sorted(rep["factor_weights"].items(), key=lambda kv: -abs(kv[1]) if kv[1] == kv[1] else 0)
-    table.add_row("top factors", ", ".join(f"{n} {_fmt(w)}" for n, w in top[:5]))
+    if top:
+        table.add_row("top factors", ", ".join(f"{n} {_fmt(w)}" for n, w in top[:5]))
     secs = rep["seconds"]
     table.add_row("seconds", ", ".join(f"{k} {v:.2f}" for k, v in secs.items()))
     out.print(table)

@@ -1,6 +1,52 @@
-"""Baselines behind the same interface as `RewardPropagator` (fit, transduction_, transform)."""
+"""Baselines behind the same interface as `RewardPropagator` (fit, transduction_, transform).
+
+``make_method(name)`` builds any reward-inference method by the name used in the CLI's
+``--method`` and in the benchmark tables.
+"""
+
+from __future__ import annotations
+
+from typing import Any
 
 from rewardprop.baselines.base import BaselineModel
 from rewardprop.baselines.knn import KNNRewards
+from rewardprop.baselines.semi import TGR, GaussianLP, PhiGCN
+from rewardprop.baselines.simple import MLPRewards, ZeroFill
+from rewardprop.errors import InputError
 
-__all__ = ["BaselineModel", "KNNRewards"]
+METHODS = ("train", "knn", "mlp", "gaussian_lp", "zero", "tgr", "phi_gcn")
+_BASELINES: dict[str, type[BaselineModel]] = {
+    "knn": KNNRewards,
+    "mlp": MLPRewards,
+    "gaussian_lp": GaussianLP,
+    "zero": ZeroFill,
+    "tgr": TGR,
+    "phi_gcn": PhiGCN,
+}
+
+
+def make_method(name: str, random_state: int = 0, **params: Any) -> Any:
+    """A reward-inference estimator by name (``train`` is :class:`RewardPropagator`)."""
+    if name == "train":
+        from rewardprop.propagator import RewardPropagator
+
+        return RewardPropagator(random_state=random_state, **params)
+    if name not in _BASELINES:
+        raise InputError("method", f"unknown method {name!r}", f"use one of {METHODS}")
+    cls = _BASELINES[name]
+    if "random_state" in cls.__init__.__code__.co_varnames:
+        params["random_state"] = random_state
+    return cls(**params)
+
+
+__all__ = [
+    "METHODS",
+    "TGR",
+    "BaselineModel",
+    "GaussianLP",
+    "KNNRewards",
+    "MLPRewards",
+    "PhiGCN",
+    "ZeroFill",
+    "make_method",
+]

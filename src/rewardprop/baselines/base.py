@@ -11,6 +11,7 @@ from rewardprop.data.transitions import Transitions
 from rewardprop.errors import InputError
 from rewardprop.factors import FactorSpec
 from rewardprop.graph.features import FeatureLayout, build_layout
+from rewardprop.seeding import make_rng
 from rewardprop.threads import limited_threads
 
 F64 = npt.NDArray[np.float64]
@@ -20,7 +21,12 @@ class BaselineModel:
     """Fit on a :class:`Transitions` record; ``transduction_`` keeps given rewards bit for bit.
 
     Subclasses implement :meth:`_fit_predict`, which sees standardised state-action features.
+    Like :class:`RewardPropagator`, a fit holds out ``validation_fraction`` of the given rewards
+    (when at least 10 are given), predicts them as if missing, and reports ``validation_``
+    before the final fit on every label; set it to 0 to skip that second fit.
     """
+
+    validation_fraction: float = 0.2
 
     def fit(self, t: Transitions) -> BaselineModel:
         with limited_threads():
@@ -34,6 +40,23 @@ class BaselineModel:
         self.layout_: FeatureLayout = build_layout(spec, t.observations, t.actions, None)
         X = self.layout_.transform(t.observations, t.actions, None)
         out = np.array(t.rewards, dtype=np.float64)
+        self.validation_ = {"mse": float("nan"), "pearson": float("nan"), "n": 0}
+        lab_idx = np.flatnonzero(lab)
+        n_val = round(self.validation_fraction * lab_idx.size)
+        if lab_idx.size >= 10 and n_val >= 1 and (~lab).any():
+            from rewardprop.propagator import pearson
+
+            seed = int(getattr(self, "random_state", 0) or 0)
+            val = make_rng(seed).choice(lab_idx, n_val, replace=False)
+            train = lab.copy()
+            train[val] = False
+            pred = np.array(out)
+            pred[~train] = self._fit_predict(X, out, train, t)
+            self.validation_ = {
+                "mse": float(np.mean((pred[val] - out[val]) ** 2)),
+                "pearson": pearson(pred[val], out[val]),
+                "n": int(n_val),
+            }
         if (~lab).any():
             out[~lab] = self._fit_predict(X, out, lab, t)
         self.transduction_ = out

@@ -1,0 +1,167 @@
+"""Semi-supervised baselines: single-bandwidth label propagation, TGR/SSRL and Phi_GCN."""
+
+from __future__ import annotations
+
+import warnings
+
+import numpy as np
+
+from rewardprop.baselines.base import F64, BaselineModel
+from rewardprop.baselines.nets import MLPConfig, train_mlp
+from rewardprop.data.transitions import Transitions
+from rewardprop.errors import DegenerateInputWarning
+from rewardprop.seeding import make_rng
+
+
+class GaussianLP(BaselineModel):
+    """Label propagation with one Gaussian bandwidth from the median heuristic: the paper's
+    Method 4 without learning, on the same sparse k-NN graph and solver as TRAIN.
+
+    ``W_ij ∝ exp(-||x_i - x_j||^2 / (2 sigma^2))`` with ``sigma^2`` the median squared distance
+    between random pairs of standardised state-action vectors (Zhu and Ghahramani 2002).
+    """
+
+    def __init__(self, k: int = 32, random_state: int = 0) -> None:
+        self.k = k
+        self.random_state = random_state
+
+    def _fit_predict(self, X: F64, rewards: F64, lab: np.ndarray, t: Transitions) -> F64:
+        from rewardprop.propagator import RewardPropagator
+
+        rng = make_rng(self.random_state)
+        a = rng.integers(0, X.shape[0], 4096)
+        b = rng.integers(0, X.shape[0], 4096)
+        d2 = ((X[a] - X[b]) ** 2).sum(1)
+        sigma2 = float(np.median(d2[d2 > 0])) if np.any(d2 > 0) else 1.0
+        gamma = 1.0 / (2.0 * sigma2)
+        # one factor over all columns: method4 splits state and action; giving both the same
+        # weight makes their sum the one squared distance
+        model = RewardPropagator(
+            factors="method4",
+            k=min(self.k, X.shape[0] - 1),
+            factor_weights=np.array([gamma, gamma]),
+            validation_fraction=0.0,
+            random_state=self.random_state,
+        )
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", DegenerateInputWarning)
+            model.fit(t)
+        self.sigma2_ = sigma2
+        out: F64 = model.transduction_[~lab]
+        return out
+
+
+class TGR(BaselineModel):
+    """Semi-supervised reward learning after Konyushkova et al. 2020 (TGR / SSRL).
+
+    What we took from the paper: a reward network is trained on the few labelled timesteps
+    together with every unlabelled timestep given a flat zero label (down-weighted by
+    ``unlabelled_weight``), then self-trained: the network's predictions on the unlabelled
+    timesteps become their labels for the next round (``self_training_rounds``). The paper
+    classifies success labels; we regress the reward with the same recipe. No public code exists.
+    """
+
+    def __init__(
+        self,
+        unlabelled_weight: float = 0.1,
+        self_training_rounds: int = 2,
+        config: MLPConfig | None = None,
+        random_state: int = 0,
+    ) -> None:
+        self.unlabelled_weight = unlabelled_weight
+        self.self_training_rounds = self_training_rounds
+        self.config = config or MLPConfig(epochs=60, patience=8)
+        self.random_state = random_state
+
+    def _fit_predict(self, X: F64, rewards: F64, lab: np.ndarray, t: Transitions) -> F64:
+        rng = make_rng(self.random_state)
+        lab_idx = np.flatnonzero(lab)
+        val = rng.choice(lab_idx, max(1, lab_idx.size // 7), replace=False)
+        train_lab = np.setdiff1d(lab_idx, val)
+        unl = np.flatnonzero(~lab)
+        pseudo = np.zeros(unl.size)
+        for rnd in range(self.self_training_rounds + 1):
+            idx = np.r_[train_lab, unl]
+            y = np.r_[rewards[train_lab], pseudo]
+            w = np.r_[np.ones(train_lab.size), np.full(unl.size, self.unlabelled_weight)]
+            model = train_mlp(
+                X[idx],
+                y,
+                w,
+                self.config,
+                seed=self.random_state + rnd,
+                validation=(X[val], rewards[val]),
+            )
+            pseudo = model.predict(X[unl])
+        return pseudo
+
+
+class PhiGCN(BaselineModel):
+    """After Klissarov and Precup 2020: a two-layer GCN over the trajectory graph.
+
+    Nodes are transitions, edges join consecutive transitions of an episode (plus self-loops,
+    symmetric normalisation). The loss is the MSE on labelled nodes plus
+    ``lam * Phi^T L Phi / Z`` with L the graph Laplacian; the output Phi is the inferred
+    reward (the paper uses it as a shaping potential).
+    """
+
+    def __init__(
+        self,
+        hidden: int = 64,
+        lam: float = 1.0,
+        epochs: int = 300,
+        lr: float = 1e-2,
+        random_state: int = 0,
+    ) -> None:
+        self.hidden = hidden
+        self.lam = lam
+        self.epochs = epochs
+        self.lr = lr
+        self.random_state = random_state
+
+    def _fit_predict(self, X: F64, rewards: F64, lab: np.ndarray, t: Transitions) -> F64:
+        import torch
+
+        torch.manual_seed(self.random_state)
+        n = X.shape[0]
+        ids = t.episode_ids()
+        src = np.flatnonzero(ids[1:] == ids[:-1])
+        i = np.r_[src, src + 1, np.arange(n)]
+        j = np.r_[src + 1, src, np.arange(n)]
+        deg = np.bincount(i, minlength=n).astype(np.float64)
+        vals = 1.0 / np.sqrt(deg[i] * deg[j])
+        A = torch.sparse_coo_tensor(
+            torch.as_tensor(np.vstack([i, j])),
+            torch.as_tensor(vals, dtype=torch.float32),
+            (n, n),
+            check_invariants=True,
+        ).coalesce()
+        # Laplacian of the trajectory graph without self-loops: L = D - A
+        e_i, e_j = np.r_[src, src + 1], np.r_[src + 1, src]
+        mu, sd = float(rewards[lab].mean()), float(rewards[lab].std()) or 1.0
+        y = torch.as_tensor(((rewards[lab] - mu) / sd).astype(np.float32))
+        lab_t = torch.as_tensor(np.flatnonzero(lab))
+        Xt = torch.as_tensor(np.asarray(X, dtype=np.float32))
+        w1 = torch.nn.Linear(X.shape[1], self.hidden)
+        w2 = torch.nn.Linear(self.hidden, 1)
+        opt = torch.optim.Adam([*w1.parameters(), *w2.parameters()], lr=self.lr)
+        ei, ej = torch.as_tensor(e_i), torch.as_tensor(e_j)
+
+        def forward() -> torch.Tensor:
+            h = torch.relu(torch.sparse.mm(A, w1(Xt)))
+            out: torch.Tensor = torch.sparse.mm(A, w2(h)).squeeze(-1)
+            return out
+
+        for _ in range(self.epochs):
+            opt.zero_grad()
+            phi = forward()
+            sup = ((phi[lab_t] - y) ** 2).mean()
+            # Phi^T L Phi = 1/2 sum over directed edges (phi_i - phi_j)^2
+            smooth = 0.5 * ((phi[ei] - phi[ej]) ** 2).sum() / n
+            loss = sup + self.lam * smooth
+            loss.backward()
+            opt.step()
+        with torch.no_grad():
+            phi_np = forward().numpy().astype(np.float64)
+        out: F64 = phi_np[~lab] * sd + mu
+        return out
