@@ -40,7 +40,8 @@ def test_mask_infer_score_round_trip(tmp_path: Path, dataset: Path) -> None:
     assert "held-out accuracy" in text
     report = json.loads(rep.read_text())
     assert report["n_inferred"] == 240
-    assert report["validation"]["n"] == 12
+    assert report["validation"]["n"] == 60  # five folds of 12: every label held out once
+    assert report["validation"]["folds"] == 5
     code, text = run("score", out, truth, "--json")
     assert code == 0, text
     scores = json.loads(text)

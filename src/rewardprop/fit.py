@@ -13,6 +13,7 @@ theta moves, for a few rounds, and (5) keeps the round with the best held-out MS
 
 from __future__ import annotations
 
+import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
@@ -54,6 +55,7 @@ class FitResult:
     n_evaluations: int
     history: list[dict[str, float]] = field(default_factory=list)
     mlp: MLPEnergy | None = None
+    search_seconds: float = 0.0
 
 
 def scale_columns(X: np.ndarray, theta: F64, owner: I64) -> npt.NDArray[np.float32]:
@@ -196,15 +198,20 @@ def fit_linear(
     history: list[dict[str, float]] = []
     n_eval = 0
 
+    search_seconds = [0.0]
+
     def neighbours_for(th: F64) -> I64:
+        t0 = time.perf_counter()
         res = knn(
             scale_columns(X_train, th, layout.owner),
             n_cand,
             backend=backend,
             device=device,
             seed=seed,
+            query_rows=queries,
         )
-        idx = res.indices[queries]
+        search_seconds[0] += time.perf_counter() - t0
+        idx = res.indices
         e = edge_energies(
             X_train[queries], X_train, idx, layout.factor_starts, p, linear_energy(th)
         )
@@ -259,6 +266,7 @@ def fit_linear(
         mean_max_weight=final.max_weight(best_theta),
         n_evaluations=n_eval,
         history=history,
+        search_seconds=search_seconds[0],
     )
 
 

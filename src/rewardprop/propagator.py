@@ -77,6 +77,7 @@ PARAMETERS: dict[str, _Param] = {
     "validation_fraction": _Param(
         lambda v: isinstance(v, float | int) and 0.0 <= v < 1.0, "a float in [0, 1)"
     ),
+    "validation_folds": _Param(_is_int(1), "an int >= 1"),
     "tol": _Param(lambda v: isinstance(v, float) and 0 < v < 1, "a float in (0, 1)"),
     "neighbours": _Param(lambda v: v in BACKENDS, f"one of {BACKENDS}"),
     "fit_rounds": _Param(_is_int(0), "an int >= 0"),
@@ -125,7 +126,12 @@ class RewardPropagator:
     slice_size : int or None
         The paper's sequential slices: solve each run of ``slice_size`` transitions on its own.
     validation_fraction : float, default 0.2
-        Share of the given rewards held out to estimate accuracy, then used in the final solve.
+        Share of the given rewards held out of the fit (early stopping) and solved for like
+        missing rewards to estimate accuracy; every label is used in the final solve.
+    validation_folds : int, default 5
+        Folds of that size solved for the estimate (5 x 0.2: every label is held out once).
+        One error in a few carries most of the squared error on real data, so one small fold
+        tends to under-estimate; the folds reuse the fitted graph and warm-start the solver.
     tol : float, default 1e-8
         Relative residual at which the solve stops.
     neighbours : {"auto", "flat", "hnsw", "ivf", "torch"}, default "auto"
@@ -149,7 +155,7 @@ class RewardPropagator:
     factor_weights_ : dict of str to float
         Learned theta per factor (0 for factors whose columns were all constant).
     validation_ : dict
-        ``mse``, ``pearson`` and ``n`` on held-out labels (NaN and 0 without a hold-out).
+        ``mse``, ``pearson``, ``n`` and ``folds`` on held-out labels (NaN and 0 without).
     n_iter_ : int
     residual_ : float
         Relative residual of the final solve.
@@ -171,6 +177,7 @@ class RewardPropagator:
         exact: bool = False,
         slice_size: int | None = None,
         validation_fraction: float = 0.2,
+        validation_folds: int = 5,
         tol: float = 1e-8,
         neighbours: str = "auto",
         fit_rounds: int = 3,
@@ -189,6 +196,7 @@ class RewardPropagator:
         self.exact = exact
         self.slice_size = slice_size
         self.validation_fraction = validation_fraction
+        self.validation_folds = validation_folds
         self.tol = tol
         self.neighbours = neighbours
         self.fit_rounds = fit_rounds
@@ -336,7 +344,7 @@ class RewardPropagator:
 
     def _defaults(self) -> None:
         self.factor_weights_: dict[str, float] = {n: float("nan") for n in self.factor_names_}
-        self.validation_ = {"mse": float("nan"), "pearson": float("nan"), "n": 0}
+        self.validation_ = {"mse": float("nan"), "pearson": float("nan"), "n": 0, "folds": 0}
         self.n_iter_ = 0
         self.residual_ = 0.0
         self.n_unreachable_ = 0
@@ -376,7 +384,6 @@ class RewardPropagator:
         p: float,
         device: str,
     ) -> _BlockResult:
-        Z = X.shape[0]
         seed = int(self.random_state or 0)
         rng = make_rng(self.random_state)
         lab_idx = np.flatnonzero(lab)
@@ -449,26 +456,36 @@ class RewardPropagator:
         def fallback(mask: BoolArray) -> F64:
             return self._fallback(X, rewards, mask, layout, p, energy, theta, device, seed)
 
-        val: dict[str, Any] = {"mse": float("nan"), "pearson": float("nan"), "n": 0}
-        if n_val:
-            with self._stage("validate"):
-                train_mask = np.zeros(Z, dtype=bool)
-                train_mask[train_idx] = True
-                res_v = self._solve(graph, train_mask, rewards, fallback)
-                pred = res_v.values[val_idx]
-                truth = rewards[val_idx]
-                val = {
-                    "mse": float(np.mean((pred - truth) ** 2)),
-                    "pearson": pearson(pred, truth),
-                    "n": int(n_val),
-                    "sum_sq": float(np.sum((pred - truth) ** 2)),
-                    "pred": pred,
-                    "truth": truth,
-                }
         with self._stage("solve"):
             res = self._solve(graph, fallback_base, rewards, fallback)
         values = res.values
         values[lab] = rewards[lab]
+        val: dict[str, Any] = {"mse": float("nan"), "pearson": float("nan"), "n": 0}
+        if n_val:
+            # fold 0 is the fit's own hold-out; further folds of the same size come from the
+            # training labels (the fit saw them, but only through 1 of thousands of terms)
+            rest = perm[n_val:]
+            folds = [val_idx] + [
+                np.sort(rest[i * n_val : (i + 1) * n_val])
+                for i in range(min(self.validation_folds - 1, rest.size // n_val))
+            ]
+            preds, truths = [], []
+            with self._stage("validate"):
+                for fold in folds:
+                    mask = lab.copy()
+                    mask[fold] = False
+                    res_v = self._solve(graph, mask, rewards, fallback, x0=values)
+                    preds.append(res_v.values[fold])
+                    truths.append(rewards[fold])
+            pred, truth = np.concatenate(preds), np.concatenate(truths)
+            val = {
+                "mse": float(np.mean((pred - truth) ** 2)),
+                "pearson": pearson(pred, truth),
+                "n": int(pred.size),
+                "folds": len(folds),
+                "pred": pred,
+                "truth": truth,
+            }
         return _BlockResult(values, res, theta, fit, val, graph if sp.issparse(graph) else None)
 
     def _graph(
@@ -553,15 +570,19 @@ class RewardPropagator:
         lab: BoolArray,
         rewards: F64,
         fallback: Callable[[BoolArray], F64],
+        x0: F64 | None = None,
     ) -> SolveResult:
         if isinstance(graph, np.ndarray):
             return _dense_solve(graph, lab, rewards, fallback)
-        W = graph
-        from rewardprop.solve import reaching_nodes
-
-        reach = reaching_nodes(W, lab)
-        fb = fallback(lab) if np.any(~lab & ~reach) else None
-        return harmonic_solve(W, lab, rewards, fb, solver=self.solver, tol=self.tol)  # type: ignore[arg-type]
+        return harmonic_solve(
+            graph,
+            lab,
+            rewards,
+            fallback,
+            solver=self.solver,  # type: ignore[arg-type]
+            tol=self.tol,
+            x0=x0,
+        )
 
     # ------------------------------------------------------------------------------------
     def _collect(
@@ -600,6 +621,7 @@ class RewardPropagator:
                 "mse": float(np.mean((pr - tr) ** 2)),
                 "pearson": pearson(pr, tr),
                 "n": int(pr.size),
+                "folds": max(int(r.val.get("folds", 1)) for _, r in results if r.val["n"]),
             }
         first = results[0][1]
         theta_full = np.zeros(len(spec))
@@ -621,6 +643,7 @@ class RewardPropagator:
             d["fit_mean_max_weight"] = first.fit.mean_max_weight
             d["fit_val_mse_inductive"] = first.fit.val_mse
             d["fit_evaluations"] = first.fit.n_evaluations
+            d["fit_search_seconds"] = first.fit.search_seconds
 
     # ------------------------------------------------------------------------------------
     def _check_fitted(self) -> None:
@@ -758,7 +781,7 @@ def _dense_solve(
     if np.any(~lab & ~reach):
         # exp underflow cut every path: the sparse solver handles such components
         Ws = sp.csr_matrix(W)
-        return harmonic_solve(Ws, lab, rewards, fallback(lab), solver="direct")
+        return harmonic_solve(Ws, lab, rewards, fallback, solver="direct")
     u = ~lab
     A = np.eye(int(u.sum())) - W[np.ix_(u, u)]
     b = W[np.ix_(u, lab)] @ rewards[lab]

@@ -10,6 +10,7 @@ counted, and then held fixed like labels while the rest is solved.
 from __future__ import annotations
 
 import warnings
+from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Literal
 
@@ -105,10 +106,11 @@ def harmonic_solve(
     W: sp.csr_matrix,
     labelled: BoolArray,
     rewards: F64,
-    fallback: F64 | None = None,
+    fallback: F64 | Callable[[BoolArray], F64] | None = None,
     solver: Solver = "auto",
     tol: float = 1e-8,
     maxiter: int = 20_000,
+    x0: F64 | None = None,
 ) -> SolveResult:
     """Solve for the unlabelled nodes; return values for all nodes.
 
@@ -117,8 +119,11 @@ def harmonic_solve(
     W : (Z, Z) sparse row-stochastic matrix (rows of labelled nodes are ignored)
     labelled : (Z,) bool
     rewards : (Z,) given rewards where ``labelled`` (other entries ignored)
-    fallback : (Z,) values for unlabelled nodes that cannot reach a label; if None their
+    fallback : (Z,) values for unlabelled nodes that cannot reach a label, or a function of
+        the labelled mask that returns them (called only when such nodes exist); if None their
         value is the mean given reward
+    x0 : (Z,) initial values for the iterative solvers (default: one propagation step from
+        the mean given reward)
     solver : ``auto`` (direct up to DIRECT_LIMIT unknowns, GMRES beyond), ``direct``,
         ``gmres``, ``bicgstab`` or ``fixed_point``. Each solve's relative residual is
         checked; a solver that misses ``tol`` by more than 100x is replaced by the next one.
@@ -137,7 +142,12 @@ def harmonic_solve(
     if n_unreach:
         sub = W[unreachable][:, unreachable]
         n_comp = int(connected_components(sub, directed=True, connection="weak")[0])
-        fb = np.full(n, float(r_l.mean())) if fallback is None else fallback
+        if fallback is None:
+            fb = np.full(n, float(r_l.mean()))
+        elif callable(fallback):
+            fb = fallback(lab)
+        else:
+            fb = fallback
         values[unreachable] = np.clip(fb[unreachable], lo, hi)
         warnings.warn(
             f"{n_unreach} unlabelled node(s) in {n_comp} component(s) have no path to a "
@@ -158,8 +168,11 @@ def harmonic_solve(
     for fallback_solver in ("gmres", "direct", "bicgstab"):
         if fallback_solver not in order:
             order.append(fallback_solver)
-    # one propagation step from the mean given reward
-    x0 = W_ff @ np.full(m, float(r_l.mean())) + b
+    if x0 is None:
+        # one propagation step from the mean given reward
+        x_start = W_ff @ np.full(m, float(r_l.mean())) + b
+    else:
+        x_start = np.asarray(x0, dtype=np.float64)[free]
     bnorm = max(float(np.linalg.norm(b)), 1e-300)
     best: tuple[float, F64, str, int] | None = None
     for name in order:
@@ -169,9 +182,9 @@ def harmonic_solve(
             x = np.asarray(spla.spsolve(A.tocsc(), b), dtype=np.float64)
             it = 1
         elif name == "fixed_point":
-            x, it = _fixed_point(W_ff, b, x0, tol, maxiter)
+            x, it = _fixed_point(W_ff, b, x_start, tol, maxiter)
         else:
-            x, it = _krylov(name, A, b, x0, tol, maxiter)
+            x, it = _krylov(name, A, b, x_start, tol, maxiter)
         res = float(np.linalg.norm(b - A @ x) / bnorm) if np.all(np.isfinite(x)) else np.inf
         if best is None or res < best[0]:
             best = (res, x, name, it)

@@ -82,6 +82,7 @@ def test_metaworld_dataset_layout_rewards_and_success() -> None:
     assert not t.extras["random_action"].any()
     np.testing.assert_allclose(t.extras["noise_std"], 0.05)
     assert t.observation_fields is None
+    assert t.metadata["task"] == MW
     FactorSpec.preset("metaworld", t.obs_dim, t.act_dim).validate(t.obs_dim, t.act_dim, True)
 
     failed = make_dataset(MW, 1, seed=0, max_steps=80, noise=RANDOM)

@@ -7,6 +7,7 @@ import math
 import platform
 import warnings
 from collections.abc import Callable, Mapping, Sequence
+from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
@@ -77,7 +78,8 @@ def make_dataset(
         extras (one row per transition): ``noise_std`` (float32, the episode's Gaussian noise
         std), ``random_action`` (bool, the action was drawn uniformly), ``success`` (bool,
         Meta-World), ``stage`` (int16, dm_control: the checkpoint's stage number), ``pixels``.
-        dm_control datasets carry ``observation_fields`` in the suite's native key order.
+        dm_control datasets carry ``observation_fields`` in the suite's native key order;
+        ``metadata["task"]`` is the task id.
     """
     if isinstance(n_episodes, bool) or int(n_episodes) != n_episodes or n_episodes < 1:
         raise InputError("episodes", f"is {n_episodes!r}", "give a positive number of episodes")
@@ -94,7 +96,9 @@ def make_dataset(
             # Meta-World's scripted policies warn on every clipped action gain.
             warnings.filterwarnings("ignore", message=".*Constant\\(s\\) may be too high.*")
             behaviour = make_behaviour(spec, env, checkpoint_dir, noise)
-            return _rollout(env, behaviour, spec.suite, n_episodes, rng, pixels, progress)
+            data = _rollout(env, behaviour, spec.suite, n_episodes, rng, pixels, progress)
+            # the task names the factor preset downstream (``--factors preset``)
+            return replace(data, metadata={**data.metadata, "task": spec.task_id})
     finally:
         env.close()
 

@@ -123,6 +123,7 @@ def knn(
     device: str = "cpu",
     seed: int = 0,
     recall_sample: int = 0,
+    query_rows: np.ndarray | None = None,
 ) -> SearchResult:
     """The k nearest base points of each query (of each base point, self excluded, if no queries).
 
@@ -131,6 +132,7 @@ def knn(
     base : (n, d) array, converted to C-contiguous float32
     k : neighbours per query
     queries : (m, d) array or None for a self-search
+    query_rows : for a self-search, only these base rows are queried (self still excluded)
     backend : ``auto`` (flat up to FLAT_LIMIT points, HNSW beyond; torch on CUDA), ``flat``,
         ``hnsw``, ``ivf`` or ``torch``
     recall_sample : if > 0 and the backend is approximate, measure recall@k on that many queries
@@ -139,7 +141,13 @@ def knn(
         raise InputError("neighbours", f"unknown backend {backend!r}", f"use one of {BACKENDS}")
     base32 = np.ascontiguousarray(base, dtype=np.float32)
     self_search = queries is None
-    q32 = base32 if queries is None else np.ascontiguousarray(queries, dtype=np.float32)
+    own = np.arange(base32.shape[0]) if query_rows is None else np.asarray(query_rows)
+    if queries is not None:
+        q32 = np.ascontiguousarray(queries, dtype=np.float32)
+    elif query_rows is None:
+        q32 = base32
+    else:
+        q32 = np.ascontiguousarray(base32[own])
     n = base32.shape[0]
     k_ask = k + 1 if self_search else k
     if k_ask > n:
@@ -153,14 +161,14 @@ def knn(
     else:
         dist, idx = _faiss_search(base32, q32, k_ask, chosen, seed)
     if self_search:
-        idx, dist = _drop_self(idx, dist, np.arange(n), k)
+        idx, dist = _drop_self(idx, dist, own, k)
     recall = None
     if recall_sample > 0 and chosen in {"hnsw", "ivf"}:
         rng = make_rng(seed)
         sample = rng.choice(q32.shape[0], min(recall_sample, q32.shape[0]), replace=False)
         exact_d, exact_i = _faiss_search(base32, q32[sample], k_ask, "flat", seed)
         if self_search:
-            exact_i, exact_d = _drop_self(exact_i, exact_d, sample, k)
+            exact_i, exact_d = _drop_self(exact_i, exact_d, own[sample], k)
         hits = [len(np.intersect1d(a, b)) for a, b in zip(idx[sample], exact_i, strict=True)]
         recall = float(np.sum(hits) / (len(sample) * k))
     return SearchResult(indices=idx, distances=dist, backend=chosen, recall=recall)

@@ -1,0 +1,280 @@
+"""Cost of `rewardprop infer` against Z: wall time per stage and peak RSS, sparse default and
+dense exact mode, on real Meta-World data (drawer-open-v3, 39 + 4 columns, 10 % labels).
+
+Each (Z, mode) runs in its own process so that peak RSS is its own. Results go to
+bench/results/scale.{csv,md} and scale.png.
+
+    .venv/bin/python bench/scale.py [--sizes 10000 20000 40000 100000 1000000]
+                                    [--exact-max 20000] [--threads 1]
+
+The data pool (2,000 episodes = 1M transitions) is generated once into bench/data/ (not
+committed); smaller Z are prefixes of it.
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import json
+import os
+import platform
+import resource
+import subprocess
+import sys
+import time
+import warnings
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+HERE = Path(__file__).parent
+TASK = "metaworld/drawer-open-v3"
+POOL_EPISODES = 2000
+#: the paper's Discussion tables (dense graph on an RTX 3090), for comparison
+PAPER = [
+    {"Z": 10_000, "memory_gib": 2.3, "seconds": "2.6-12.7"},
+    {"Z": 40_000, "memory_gib": 19.6, "seconds": "28-40"},
+]
+
+
+def pool_path() -> Path:
+    return HERE / "data" / f"scale_pool_{POOL_EPISODES}ep.npz"
+
+
+def make_pool() -> Path:
+    from rewardprop.data.io import write_dataset
+    from rewardprop.envs import make_dataset
+
+    path = pool_path()
+    if not path.exists():
+        path.parent.mkdir(exist_ok=True)
+        t0 = time.perf_counter()
+        data = make_dataset(TASK, POOL_EPISODES, seed=0)
+        write_dataset(data, path)
+        print(f"pool: {len(data):,} transitions in {time.perf_counter() - t0:.0f} s", flush=True)
+    return path
+
+
+def run_one(z: int, mode: str, threads: int, work: Path) -> dict[str, Any]:
+    """In a fresh process: slice, mask, write, then time `infer` stage by stage."""
+    from rewardprop.data.io import read_dataset, write_dataset
+    from rewardprop.data.mask import mask_rewards, score_rewards
+    from rewardprop.errors import DegenerateInputWarning
+    from rewardprop.propagator import RewardPropagator
+    from rewardprop.threads import set_threads
+
+    set_threads(threads)
+    src = work / f"in_{z}.npz"
+    truth_path = work / f"truth_{z}.npz"
+    if not src.exists():
+        from dataclasses import replace
+
+        pool = read_dataset(pool_path())
+        cut = {
+            k: np.asarray(getattr(pool, k))[:z]
+            for k in (
+                "observations",
+                "actions",
+                "rewards",
+                "terminals",
+                "timeouts",
+                "next_observations",
+            )
+        }
+        cut["timeouts"] = cut["timeouts"].copy()
+        cut["timeouts"][-1] = True
+        sliced = replace(pool, **cut, labelled=None, extras={}, layouts={})
+        masked, truth = mask_rewards(sliced, 0.1, seed=0)
+        write_dataset(masked, src)
+        np.savez(truth_path, **truth)
+    t0 = time.perf_counter()
+    data = read_dataset(src)
+    load_s = time.perf_counter() - t0
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", DegenerateInputWarning)
+        model = RewardPropagator(exact=mode == "exact", random_state=0).fit(data)
+    t0 = time.perf_counter()
+    write_dataset(model.transform(data), work / f"out_{z}_{mode}.npz")
+    write_s = time.perf_counter() - t0
+    with np.load(truth_path) as f:
+        truth = {k: f[k] for k in f.files}
+    score = score_rewards(model.transduction_, truth)
+    st = model.diagnostics_["seconds"]
+    d = model.diagnostics_
+    search_fit = float(d.get("fit_search_seconds", 0.0))
+    row = {
+        "Z": z,
+        "mode": mode,
+        "load_s": load_s,
+        "standardise_s": st.get("standardise", 0.0),
+        "fit_search_s": search_fit,
+        "fit_s": st.get("fit", 0.0),
+        "graph_search_s": st.get("neighbours", 0.0),
+        "graph_s": st.get("graph", 0.0),
+        "validate_s": st.get("validate", 0.0),
+        "solve_s": st.get("solve", 0.0),
+        "write_s": write_s,
+        "total_s": load_s
+        + sum(st.get(k, 0.0) for k in ("standardise", "fit", "graph", "validate", "solve"))
+        + write_s,
+        "peak_rss_gib": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 2**20,
+        "mse_hidden": score["mse"],
+        "mse_held_out": model.validation_["mse"],
+        "recall": d.get("neighbour_recall"),
+        "backend": d.get("neighbour_backend"),
+        "solver": model.solver_,
+        "n_iter": model.n_iter_,
+        "residual": model.residual_,
+    }
+    return row
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__)
+    ap.add_argument(
+        "--sizes", type=int, nargs="+", default=[10_000, 20_000, 40_000, 100_000, 1_000_000]
+    )
+    ap.add_argument("--exact-max", type=int, default=20_000)
+    ap.add_argument("--threads", type=int, default=1)
+    ap.add_argument("--one", nargs=2, metavar=("Z", "MODE"), help=argparse.SUPPRESS)
+    args = ap.parse_args()
+    work = HERE / "data" / "scale_work"
+    work.mkdir(parents=True, exist_ok=True)
+    if args.one:
+        row = run_one(int(args.one[0]), args.one[1], args.threads, work)
+        print("RESULT " + json.dumps(row), flush=True)
+        return
+    make_pool()
+    rows = []
+    for z in args.sizes:
+        for mode in ("default", "exact"):
+            if mode == "exact" and z > args.exact_max:
+                continue
+            proc = subprocess.run(
+                [sys.executable, __file__, "--one", str(z), mode, "--threads", str(args.threads)],
+                capture_output=True,
+                text=True,
+                check=False,
+            )
+            lines = [ln for ln in proc.stdout.splitlines() if ln.startswith("RESULT ")]
+            if proc.returncode != 0 or not lines:
+                print(proc.stdout[-2000:], proc.stderr[-4000:], file=sys.stderr)
+                raise SystemExit(f"Z={z} {mode} failed")
+            rows.append(json.loads(lines[-1].removeprefix("RESULT ")))
+            print(
+                {k: (round(v, 3) if isinstance(v, float) else v) for k, v in rows[-1].items()},
+                flush=True,
+            )
+    out = HERE / "results"
+    out.mkdir(exist_ok=True)
+    with (out / "scale.csv").open("w", newline="") as fh:
+        w = csv.DictWriter(fh, fieldnames=list(rows[0]))
+        w.writeheader()
+        w.writerows(rows)
+    write_report(rows, args, out)
+
+
+def exponent(rows: list[dict[str, Any]], key: str) -> float:
+    pts = [(r["Z"], r[key]) for r in rows if r["mode"] == "default" and r[key] > 0]
+    if len(pts) < 2:
+        return float("nan")
+    x, y = np.log([p[0] for p in pts]), np.log([p[1] for p in pts])
+    return float(np.polyfit(x, y, 1)[0])
+
+
+def write_report(rows: list[dict[str, Any]], args: argparse.Namespace, out: Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(1, 2, figsize=(10, 4))
+    for mode, marker in (("default", "o-"), ("exact", "s--")):
+        sel = [r for r in rows if r["mode"] == mode]
+        if not sel:
+            continue
+        zs = [r["Z"] for r in sel]
+        axes[0].loglog(zs, [r["total_s"] for r in sel], marker, label=f"rewardprop {mode}")
+        axes[1].loglog(zs, [r["peak_rss_gib"] for r in sel], marker, label=f"rewardprop {mode}")
+    pz = [p["Z"] for p in PAPER]
+    axes[0].loglog(
+        pz,
+        [float(str(p["seconds"]).split("-")[-1]) for p in PAPER],
+        "k^:",
+        label="paper dense, RTX 3090 (upper)",
+    )
+    axes[1].loglog(pz, [p["memory_gib"] for p in PAPER], "k^:", label="paper dense, RTX 3090")
+    axes[0].set(xlabel="transitions Z", ylabel="wall seconds (read to write)")
+    axes[1].set(xlabel="transitions Z", ylabel="peak memory (GiB)")
+    for ax in axes:
+        ax.grid(True, which="both", alpha=0.3)
+        ax.legend(fontsize=8)
+    fig.tight_layout()
+    fig.savefig(out / "scale.png", dpi=110)
+    cols = [
+        "Z",
+        "mode",
+        "load_s",
+        "standardise_s",
+        "fit_search_s",
+        "fit_s",
+        "graph_search_s",
+        "graph_s",
+        "validate_s",
+        "solve_s",
+        "write_s",
+        "total_s",
+        "peak_rss_gib",
+        "mse_hidden",
+        "mse_held_out",
+        "recall",
+        "backend",
+        "solver",
+        "n_iter",
+    ]
+    lines = [
+        "# Scale: cost against Z",
+        "",
+        f"Command: `.venv/bin/python bench/scale.py --sizes {' '.join(map(str, args.sizes))} "
+        f"--exact-max {args.exact_max} --threads {args.threads}`",
+        "",
+        f"Machine: {platform.machine()}, {os.cpu_count()} cores, "
+        f"{os.sysconf('SC_PAGE_SIZE') * os.sysconf('SC_PHYS_PAGES') / 2**30:.0f} GiB, "
+        f"Python {platform.python_version()}; torch/BLAS threads {args.threads}, FAISS on "
+        "every core. Data: Meta-World drawer-open-v3 (scripted-expert mixture), 39 + 4 "
+        "columns, 10 % labels; one process per row.",
+        "",
+        "`fit_s` includes `fit_search_s` (the training graph's k-NN searches); `graph_s` "
+        "includes `graph_search_s`; `total_s` = load + standardise + fit + graph + validate + "
+        "solve + write.",
+        "",
+        f"Fitted exponent of total time against Z (default): {exponent(rows, 'total_s'):.2f}; "
+        f"of peak memory: {exponent(rows, 'peak_rss_gib'):.2f}.",
+        "",
+        "| " + " | ".join(cols) + " |",
+        "|" + "---|" * len(cols),
+    ]
+    for r in rows:
+        lines.append("| " + " | ".join(_fmt(r[c]) for c in cols) + " |")
+    lines += [
+        "",
+        "The paper's dense graph (its Discussion tables, RTX 3090):",
+        "",
+        "| Z | memory (GiB) | seconds |",
+        "|---|---|---|",
+        *[f"| {p['Z']:,} | {p['memory_gib']} | {p['seconds']} |" for p in PAPER],
+        "",
+        "![time and memory against Z](scale.png)",
+    ]
+    (out / "scale.md").write_text("\n".join(lines) + "\n")
+
+
+def _fmt(v: object) -> str:
+    if isinstance(v, float):
+        return f"{v:.4g}"
+    return "" if v is None else str(v)
+
+
+if __name__ == "__main__":
+    main()

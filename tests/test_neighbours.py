@@ -1,0 +1,85 @@
+"""Neighbour search backends agree with exact search; CUDA is tested where present."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+
+from rewardprop.errors import InputError
+from rewardprop.graph.neighbours import knn, resolve_device
+
+
+def data(n: int = 3000, d: int = 8, seed: int = 0) -> np.ndarray:
+    return np.random.default_rng(seed).normal(size=(n, d)).astype(np.float32)
+
+
+def brute(x: np.ndarray, k: int) -> np.ndarray:
+    d2 = ((x[:, None, :] - x[None, :, :]) ** 2).sum(-1)
+    np.fill_diagonal(d2, np.inf)
+    return np.argsort(d2, axis=1, kind="stable")[:, :k]
+
+
+def test_flat_self_search_excludes_self_and_is_exact() -> None:
+    x = data(400)
+    res = knn(x, 7, backend="flat")
+    assert res.indices.shape == (400, 7)
+    assert not (res.indices == np.arange(400)[:, None]).any()
+    np.testing.assert_array_equal(np.sort(res.indices, 1), np.sort(brute(x, 7), 1))
+    assert np.all(np.diff(res.distances, axis=1) >= 0)
+
+
+def test_query_rows_match_the_full_self_search() -> None:
+    x = data(500)
+    rows = np.array([3, 10, 499, 0])
+    full = knn(x, 5, backend="flat")
+    part = knn(x, 5, backend="flat", query_rows=rows)
+    np.testing.assert_array_equal(part.indices, full.indices[rows])
+
+
+@pytest.mark.parametrize("backend", ["hnsw", "ivf"])
+def test_approximate_backends_report_high_recall(backend: str) -> None:
+    x = data(4000)
+    res = knn(x, 10, backend=backend, recall_sample=300)  # type: ignore[arg-type]
+    assert res.recall is not None
+    assert res.recall > 0.9
+    assert not (res.indices == np.arange(4000)[:, None]).any()
+
+
+def test_torch_backend_equals_flat_on_cpu() -> None:
+    x = data(600)
+    a = knn(x, 6, backend="flat")
+    b = knn(x, 6, backend="torch", device="cpu")
+    np.testing.assert_array_equal(np.sort(a.indices, 1), np.sort(b.indices, 1))
+    np.testing.assert_allclose(a.distances, b.distances, rtol=1e-4, atol=1e-4)
+
+
+def test_duplicates_still_exclude_self() -> None:
+    x = np.repeat(data(50), 3, axis=0)
+    res = knn(x, 4, backend="flat")
+    assert not (res.indices == np.arange(150)[:, None]).any()
+
+
+def test_bad_requests() -> None:
+    with pytest.raises(InputError, match="k="):
+        knn(data(5), 5)
+    with pytest.raises(InputError, match="backend"):
+        knn(data(50), 3, backend="annoy")  # type: ignore[arg-type]
+    with pytest.raises(InputError, match="device"):
+        resolve_device("tpu")
+
+
+@pytest.mark.skipif(not torch.cuda.is_available(), reason="needs a CUDA GPU")
+def test_cuda_search_and_fit_match_cpu() -> None:
+    from helpers import smooth_dataset
+    from rewardprop import RewardPropagator
+
+    x = data(2000)
+    a = knn(x, 8, backend="flat")
+    b = knn(x, 8, device="cuda")
+    assert b.backend == "torch"
+    np.testing.assert_array_equal(np.sort(a.indices, 1), np.sort(b.indices, 1))
+    t, _ = smooth_dataset(n=1000, seed=1)
+    cpu = RewardPropagator(k=8, device="cpu").fit(t)
+    gpu = RewardPropagator(k=8, device="cuda").fit(t)
+    np.testing.assert_allclose(gpu.transduction_, cpu.transduction_, atol=1e-5)
