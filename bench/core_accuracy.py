@@ -12,11 +12,11 @@ from __future__ import annotations
 
 import argparse
 import csv
-import platform
 import time
 import warnings
 from pathlib import Path
 
+from common import machine_facts
 from rewardprop.data.mask import mask_rewards, score_rewards
 from rewardprop.envs import make_dataset
 from rewardprop.errors import DegenerateInputWarning
@@ -90,8 +90,7 @@ def write_markdown(rows: list[dict[str, object]], args: argparse.Namespace) -> N
         f"Command: `.venv/bin/python bench/core_accuracy.py --episodes {args.episodes} "
         f"--ratio {args.ratio} --seeds {' '.join(map(str, args.seeds))}`",
         "",
-        f"Machine: {platform.processor() or platform.machine()}, {_cores()} cores, "
-        f"Python {platform.python_version()}, one torch/BLAS thread.",
+        f"Machine: {machine_facts(1)}.",
         "",
         "`default`: the sparse default end to end (its own learned weights). `exact`: the dense "
         "paper-faithful computation (its own weights, trained on the full labelled graph). "
@@ -116,12 +115,6 @@ def write_markdown(rows: list[dict[str, object]], args: argparse.Namespace) -> N
             f"{e['seconds']:.1f} |"
         )
     (RESULTS / "core_accuracy.md").write_text("\n".join(lines) + "\n")
-
-
-def _cores() -> int:
-    import os
-
-    return os.cpu_count() or 1
 
 
 if __name__ == "__main__":

@@ -11,13 +11,12 @@ from __future__ import annotations
 
 import argparse
 import csv
-import os
-import platform
 import resource
 import time
 import warnings
 from pathlib import Path
 
+from common import machine_facts, markdown_table
 from rewardprop.data.io import read_dataset, write_dataset
 from rewardprop.data.mask import mask_rewards, score_rewards
 from rewardprop.envs import make_dataset
@@ -91,21 +90,13 @@ def main() -> None:
         f"({len(data):,} transitions, {data.obs_dim}+{data.act_dim} columns), "
         f"{args.ratio:.0%} of rewards kept.",
         "",
-        f"Machine: {platform.machine()}, {os.cpu_count()} cores, Python "
-        f"{platform.python_version()}, one torch/BLAS thread, FAISS on every core.",
+        f"Machine: {machine_facts(1)}.",
         "",
         "Stage columns are seconds; `graph_s` includes `neighbours_s` (the graph's k-NN search).",
         "",
-        "| " + " | ".join(cols) + " |",
-        "|" + "---|" * len(cols),
+        *markdown_table(rows, cols),
     ]
-    for r in rows:
-        lines.append("| " + " | ".join(_fmt(r[c]) for c in cols) + " |")
     (out / "infer_speed.md").write_text("\n".join(lines) + "\n")
-
-
-def _fmt(v: object) -> str:
-    return f"{v:.4g}" if isinstance(v, float) else str(v)
 
 
 if __name__ == "__main__":

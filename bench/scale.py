@@ -16,8 +16,6 @@ from __future__ import annotations
 import argparse
 import csv
 import json
-import os
-import platform
 import resource
 import subprocess
 import sys
@@ -27,6 +25,8 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+
+from common import machine_facts, markdown_table
 
 HERE = Path(__file__).parent
 TASK = "metaworld/drawer-open-v3"
@@ -239,11 +239,8 @@ def write_report(rows: list[dict[str, Any]], args: argparse.Namespace, out: Path
         f"Command: `.venv/bin/python bench/scale.py --sizes {' '.join(map(str, args.sizes))} "
         f"--exact-max {args.exact_max} --threads {args.threads}`",
         "",
-        f"Machine: {platform.machine()}, {os.cpu_count()} cores, "
-        f"{os.sysconf('SC_PAGE_SIZE') * os.sysconf('SC_PHYS_PAGES') / 2**30:.0f} GiB, "
-        f"Python {platform.python_version()}; torch/BLAS threads {args.threads}, FAISS on "
-        "every core. Data: Meta-World drawer-open-v3 (scripted-expert mixture), 39 + 4 "
-        "columns, 10 % labels; one process per row.",
+        f"Machine: {machine_facts(args.threads)}. Data: Meta-World drawer-open-v3 "
+        "(scripted-expert mixture), 39 + 4 columns, 10 % labels; one process per row.",
         "",
         "`fit_s` includes `fit_search_s` (the training graph's k-NN searches); `graph_s` "
         "includes `graph_search_s`; `total_s` = load + standardise + fit + graph + validate + "
@@ -252,11 +249,8 @@ def write_report(rows: list[dict[str, Any]], args: argparse.Namespace, out: Path
         f"Fitted exponent of total time against Z (default): {exponent(rows, 'total_s'):.2f}; "
         f"of peak memory: {exponent(rows, 'peak_rss_gib'):.2f}.",
         "",
-        "| " + " | ".join(cols) + " |",
-        "|" + "---|" * len(cols),
+        *markdown_table(rows, cols),
     ]
-    for r in rows:
-        lines.append("| " + " | ".join(_fmt(r[c]) for c in cols) + " |")
     lines += [
         "",
         "The paper's dense graph (its Discussion tables, RTX 3090):",
@@ -268,12 +262,6 @@ def write_report(rows: list[dict[str, Any]], args: argparse.Namespace, out: Path
         "![time and memory against Z](scale.png)",
     ]
     (out / "scale.md").write_text("\n".join(lines) + "\n")
-
-
-def _fmt(v: object) -> str:
-    if isinstance(v, float):
-        return f"{v:.4g}"
-    return "" if v is None else str(v)
 
 
 if __name__ == "__main__":

@@ -90,6 +90,18 @@ def _command(fn: Callable[..., None]) -> Callable[..., None]:
     return wrapper
 
 
+def _in_out(source: str, target: str) -> tuple[Any, Any]:
+    """Parse IN and OUT; OUT may not be IN, which is never modified."""
+    from rewardprop.data.io import parse_location
+
+    src, dst = parse_location(source, "IN"), parse_location(target, "OUT")
+    if src == dst or (
+        src.path is not None and dst.path is not None and src.path.resolve() == dst.path.resolve()
+    ):
+        raise InputError("OUT", "is the input", "write to another file: IN is never modified")
+    return src, dst
+
+
 def _setup(threads: int | None) -> None:
     from rewardprop.threads import set_threads
 
@@ -143,14 +155,11 @@ def infer(
     """Infer every missing reward of IN and write the filled dataset to OUT."""
     _setup(threads)
     from rewardprop.baselines import make_method
-    from rewardprop.data.io import parse_location, read_dataset, write_dataset
+    from rewardprop.data.io import read_dataset, write_dataset
     from rewardprop.propagator import RewardPropagator
 
     try:
-        src_loc = parse_location(source, "IN")
-        dst_loc = parse_location(target, "OUT")
-        if src_loc == dst_loc:
-            raise InputError("OUT", "is the input", "write to another file: IN is never modified")
+        src_loc, dst_loc = _in_out(source, target)
         started = time.perf_counter()
         with _progress(len(INFER_STAGES), "read") as stage:
             t0 = time.perf_counter()
@@ -286,14 +295,11 @@ def mask(
     seed: Annotated[int, typer.Option(help="random seed")] = 0,
 ) -> None:
     """Hide rewards at random to simulate annotation; keep the truth for `score`."""
-    from rewardprop.data.io import parse_location, read_dataset, write_arrays_npz, write_dataset
+    from rewardprop.data.io import read_dataset, write_arrays_npz, write_dataset
     from rewardprop.data.mask import mask_rewards
 
     try:
-        src_loc = parse_location(source, "IN")
-        dst_loc = parse_location(target, "OUT")
-        if src_loc == dst_loc:
-            raise InputError("OUT", "is the input", "write to another file: IN is never modified")
+        src_loc, dst_loc = _in_out(source, target)
         if truth.suffix != ".npz":
             raise InputError("truth", f"{truth} is not .npz", "name the truth file *.npz")
         data = read_dataset(src_loc)

@@ -19,8 +19,9 @@ from rewardprop.seeding import make_rng
 
 Backend = Literal["auto", "flat", "hnsw", "ivf", "torch"]
 BACKENDS = ("auto", "flat", "hnsw", "ivf", "torch")
-#: above this many base points "auto" switches from exact (flat) search to HNSW
-FLAT_LIMIT = 200_000
+#: "auto" searches exactly (flat) while queries x base points stay below this, HNSW beyond:
+#: a flat self-search of 100k points of 43 columns took 14 s on 2 cores, and grows as Z^2
+FLAT_LIMIT = 100_000 * 100_000
 
 
 @dataclass(frozen=True)
@@ -133,7 +134,8 @@ def knn(
     k : neighbours per query
     queries : (m, d) array or None for a self-search
     query_rows : for a self-search, only these base rows are queried (self still excluded)
-    backend : ``auto`` (flat up to FLAT_LIMIT points, HNSW beyond; torch on CUDA), ``flat``,
+    backend : ``auto`` (flat up to FLAT_LIMIT query-base pairs, HNSW beyond; torch on CUDA),
+        ``flat``,
         ``hnsw``, ``ivf`` or ``torch``
     recall_sample : if > 0 and the backend is approximate, measure recall@k on that many queries
     """
@@ -154,7 +156,7 @@ def knn(
         raise InputError("k", f"k={k} needs {k_ask} base points but there are {n}", "lower k")
     chosen: str = backend
     if backend == "auto":
-        exact_cpu = "flat" if n <= FLAT_LIMIT else "hnsw"
+        exact_cpu = "flat" if n * q32.shape[0] <= FLAT_LIMIT else "hnsw"
         chosen = "torch" if device.startswith("cuda") else exact_cpu
     if chosen == "torch":
         dist, idx = _torch_search(base32, q32, k_ask, device)
