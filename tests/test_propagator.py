@@ -86,7 +86,7 @@ def test_sparse_with_full_k_equals_exact_mode() -> None:
     np.testing.assert_allclose(sparse.transduction_, exact.transduction_, atol=1e-6)
 
 
-@pytest.mark.parametrize("solver", ["gmres", "bicgstab", "fixed_point"])
+@pytest.mark.parametrize("solver", ["gmres", "bicgstab", "fixed_point", "torch_gmres"])
 def test_iterative_solvers_equal_direct(solver: str) -> None:
     t, _ = smooth_dataset(n=400, seed=4, label_ratio=0.15)
     direct = RewardPropagator(k=12, solver="direct", tol=1e-12).fit(t)

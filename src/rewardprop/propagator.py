@@ -272,6 +272,7 @@ class RewardPropagator:
             t = Transitions(X, actions, rewards, z, z, next_observations=next_observations)
         self.diagnostics_: dict[str, Any] = {}
         device = resolve_device(self.device)
+        self._device = device
         p = check_norm(self.norm)
         Z = len(t)
         lab = t.labelled_mask.copy()
@@ -582,6 +583,7 @@ class RewardPropagator:
             solver=self.solver,  # type: ignore[arg-type]
             tol=self.tol,
             x0=x0,
+            device=self._device,
         )
 
     # ------------------------------------------------------------------------------------

@@ -12,7 +12,7 @@ from __future__ import annotations
 import warnings
 from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Literal
+from typing import Any, Literal
 
 import numpy as np
 import numpy.typing as npt
@@ -24,8 +24,8 @@ from rewardprop.errors import ConvergenceWarning, DegenerateInputWarning, InputE
 
 F64 = npt.NDArray[np.float64]
 BoolArray = npt.NDArray[np.bool_]
-Solver = Literal["auto", "direct", "gmres", "bicgstab", "fixed_point"]
-SOLVERS = ("auto", "direct", "gmres", "bicgstab", "fixed_point")
+Solver = Literal["auto", "direct", "gmres", "bicgstab", "fixed_point", "torch_gmres"]
+SOLVERS = ("auto", "direct", "gmres", "bicgstab", "fixed_point", "torch_gmres")
 #: edges lighter than this do not count as a path to a label
 EDGE_EPS = 1e-10
 #: "auto" factorises directly up to this many unknowns, then uses GMRES
@@ -77,6 +77,86 @@ def _fixed_point(
     return x, maxiter
 
 
+def _torch_csr(A: sp.csr_matrix, dev: Any) -> Any:
+    import torch
+
+    return torch.sparse_csr_tensor(
+        torch.as_tensor(A.indptr, dtype=torch.int64),
+        torch.as_tensor(A.indices, dtype=torch.int64),
+        torch.as_tensor(A.data, dtype=torch.float64),
+        size=A.shape,
+        device=dev,
+        check_invariants=False,  # scipy's CSR is valid; checking costs a pass over it
+    )
+
+
+def _torch_gmres(
+    A: sp.csr_matrix,
+    b: F64,
+    x0: F64,
+    tol: float,
+    maxiter: int,
+    device: str,
+    restart: int = 50,
+) -> tuple[F64, int]:
+    """Restarted GMRES with the mat-vecs and the Krylov basis in torch (on CUDA when asked).
+
+    Classical Gram-Schmidt applied twice keeps the basis orthogonal; the small Hessenberg
+    least-squares problem is solved on the host with Givens rotations.
+    """
+    import torch
+
+    dev = torch.device(device)
+    with warnings.catch_warnings():
+        warnings.filterwarnings("ignore", message="Sparse CSR tensor support is in beta")
+        At = _torch_csr(A, dev)
+    bt = torch.as_tensor(b, dtype=torch.float64, device=dev)
+    x = torch.as_tensor(x0, dtype=torch.float64, device=dev).clone()
+    bnorm = max(float(torch.linalg.norm(bt)), 1e-300)
+    n = b.shape[0]
+    total = 0
+    while total < maxiter:
+        r = bt - At @ x
+        beta = float(torch.linalg.norm(r))
+        if beta <= tol * bnorm:
+            break
+        V = torch.zeros((restart + 1, n), dtype=torch.float64, device=dev)
+        V[0] = r / beta
+        H = np.zeros((restart + 1, restart))
+        g = np.zeros(restart + 1)
+        g[0] = beta
+        cs, sn = np.zeros(restart), np.zeros(restart)
+        k = 0
+        for j in range(restart):
+            w = At @ V[j]
+            h = V[: j + 1] @ w
+            w = w - h @ V[: j + 1]
+            h2 = V[: j + 1] @ w
+            w = w - h2 @ V[: j + 1]
+            col = (h + h2).cpu().numpy()
+            hn = float(torch.linalg.norm(w))
+            if hn > 0:
+                V[j + 1] = w / hn
+            for i in range(j):  # earlier rotations
+                col[i], col[i + 1] = (
+                    cs[i] * col[i] + sn[i] * col[i + 1],
+                    (-sn[i] * col[i] + cs[i] * col[i + 1]),
+                )
+            denom = float(np.hypot(col[j], hn))
+            cs[j], sn[j] = (col[j] / denom, hn / denom) if denom > 0 else (1.0, 0.0)
+            H[: j + 1, j] = col[: j + 1]
+            H[j, j] = cs[j] * col[j] + sn[j] * hn
+            g[j + 1] = -sn[j] * g[j]
+            g[j] = cs[j] * g[j]
+            k = j + 1
+            total += 1
+            if abs(g[j + 1]) <= tol * bnorm or hn == 0 or total >= maxiter:
+                break
+        y = np.linalg.solve(np.triu(H[:k, :k]), g[:k]) if k else np.zeros(0)
+        x = x + torch.as_tensor(y, device=dev) @ V[:k]
+    return x.cpu().numpy().astype(np.float64), total
+
+
 def _krylov(
     method: str, A: sp.csr_matrix, b: F64, x0: F64, tol: float, maxiter: int
 ) -> tuple[F64, int]:
@@ -111,6 +191,7 @@ def harmonic_solve(
     tol: float = 1e-8,
     maxiter: int = 20_000,
     x0: F64 | None = None,
+    device: str = "cpu",
 ) -> SolveResult:
     """Solve for the unlabelled nodes; return values for all nodes.
 
@@ -124,9 +205,10 @@ def harmonic_solve(
         value is the mean given reward
     x0 : (Z,) initial values for the iterative solvers (default: one propagation step from
         the mean given reward)
-    solver : ``auto`` (direct up to DIRECT_LIMIT unknowns, GMRES beyond), ``direct``,
-        ``gmres``, ``bicgstab`` or ``fixed_point``. Each solve's relative residual is
-        checked; a solver that misses ``tol`` by more than 100x is replaced by the next one.
+    device : where ``torch_gmres`` runs; on a CUDA device ``auto`` starts with it
+    solver : ``auto`` (direct up to DIRECT_LIMIT unknowns, GMRES beyond; torch GMRES on
+        CUDA), ``direct``, ``gmres``, ``bicgstab``, ``fixed_point`` or ``torch_gmres``. Each
+        solve's relative residual is checked; a solver that misses ``tol`` by more than 100x is replaced by the next one.
     """
     if solver not in SOLVERS:
         raise InputError("solver", f"unknown solver {solver!r}", f"use one of {SOLVERS}")
@@ -164,7 +246,13 @@ def harmonic_solve(
     W_ff = W_free[:, free].tocsr()
     b = W_free[:, fixed] @ values[fixed]
     A = (sp.identity(m, format="csr") - W_ff).tocsr()
-    order = [solver] if solver != "auto" else (["direct"] if m <= DIRECT_LIMIT else ["gmres"])
+    order: list[str]
+    if solver != "auto":
+        order = [solver]
+    elif device.startswith("cuda"):
+        order = ["torch_gmres"]
+    else:
+        order = ["direct"] if m <= DIRECT_LIMIT else ["gmres"]
     for fallback_solver in ("gmres", "direct", "bicgstab"):
         if fallback_solver not in order:
             order.append(fallback_solver)
@@ -183,6 +271,8 @@ def harmonic_solve(
             it = 1
         elif name == "fixed_point":
             x, it = _fixed_point(W_ff, b, x_start, tol, maxiter)
+        elif name == "torch_gmres":
+            x, it = _torch_gmres(A, b, x_start, tol, maxiter, device)
         else:
             x, it = _krylov(name, A, b, x_start, tol, maxiter)
         res = float(np.linalg.norm(b - A @ x) / bnorm) if np.all(np.isfinite(x)) else np.inf
