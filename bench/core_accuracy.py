@@ -44,7 +44,8 @@ def main() -> None:
             for mode in ("default", "exact", "sparse_exact_weights"):
                 params: dict[str, object] = {"random_state": seed}
                 if mode == "exact":
-                    params["exact"] = True
+                    # one fold: each extra fold is another dense O(Z^3) solve
+                    params.update(exact=True, validation_folds=1)
                 if mode == "sparse_exact_weights":
                     # the k-NN truncation alone: the sparse graph with exact mode's weights
                     params["factor_weights"] = exact_weights
@@ -93,7 +94,8 @@ def write_markdown(rows: list[dict[str, object]], args: argparse.Namespace) -> N
         f"Machine: {machine_facts(1)}.",
         "",
         "`default`: the sparse default end to end (its own learned weights). `exact`: the dense "
-        "paper-faithful computation (its own weights, trained on the full labelled graph). "
+        "paper-faithful computation (its own weights, trained on the full labelled graph; one "
+        "held-out fold, since each fold is another dense solve). "
         "`sparse, exact weights`: the sparse k = 32 graph with exact mode's weights, i.e. the "
         "cost of the neighbour truncation alone. Held-out: the estimate the default prints.",
         "",
