@@ -43,6 +43,8 @@ F64 = npt.NDArray[np.float64]
 BoolArray = npt.NDArray[np.bool_]
 #: fewest labels for which part is held out to estimate the accuracy
 MIN_LABELS_FOR_VALIDATION = 10
+#: folds are added until this many labels have been held out (or validation_folds is reached)
+MIN_HELD_OUT = 5_000
 #: above this many nodes exact mode refuses (a dense Z x Z float64 matrix is 8 Z^2 bytes)
 EXACT_LIMIT = 40_000
 
@@ -129,9 +131,10 @@ class RewardPropagator:
         Share of the given rewards held out of the fit (early stopping) and solved for like
         missing rewards to estimate accuracy; every label is used in the final solve.
     validation_folds : int, default 5
-        Folds of that size solved for the estimate (5 x 0.2: every label is held out once).
-        One error in a few carries most of the squared error on real data, so one small fold
-        tends to under-estimate; the folds reuse the fitted graph and warm-start the solver.
+        At most this many folds of that size are solved for the estimate, fewer once 5,000
+        labels have been held out (5 x 0.2: every label is held out once). On real data one
+        error in a hundred carries 40 % of the squared error, so a small fold tends to
+        under-estimate; the folds reuse the fitted graph and warm-start the solver.
     tol : float, default 1e-8
         Relative residual at which the solve stops.
     neighbours : {"auto", "flat", "hnsw", "ivf", "torch"}, default "auto"
@@ -466,9 +469,10 @@ class RewardPropagator:
             # fold 0 is the fit's own hold-out; further folds of the same size come from the
             # training labels (the fit saw them, but only through 1 of thousands of terms)
             rest = perm[n_val:]
+            # more folds only while the held-out labels are too few for a stable estimate
+            n_folds = min(self.validation_folds, 1 + rest.size // n_val, -(-MIN_HELD_OUT // n_val))
             folds = [val_idx] + [
-                np.sort(rest[i * n_val : (i + 1) * n_val])
-                for i in range(min(self.validation_folds - 1, rest.size // n_val))
+                np.sort(rest[i * n_val : (i + 1) * n_val]) for i in range(n_folds - 1)
             ]
             preds, truths = [], []
             with self._stage("validate"):

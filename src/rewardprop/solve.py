@@ -208,7 +208,8 @@ def harmonic_solve(
     device : where ``torch_gmres`` runs; on a CUDA device ``auto`` starts with it
     solver : ``auto`` (direct up to DIRECT_LIMIT unknowns, GMRES beyond; torch GMRES on
         CUDA), ``direct``, ``gmres``, ``bicgstab``, ``fixed_point`` or ``torch_gmres``. Each
-        solve's relative residual is checked; a solver that misses ``tol`` by more than 100x is replaced by the next one.
+        solve's relative residual is checked; a solver that misses ``tol`` by more than 100x
+        is replaced by the next one.
     """
     if solver not in SOLVERS:
         raise InputError("solver", f"unknown solver {solver!r}", f"use one of {SOLVERS}")
