@@ -206,3 +206,39 @@ def test_unknown_method(tmp_path: Path, dataset: Path) -> None:
     code, text = run("infer", dataset, tmp_path / "o.npz", "--method", "magic")
     assert code == 2
     assert "method:" in text
+
+
+def test_infer_on_pixels_with_the_channel_preset(tmp_path: Path) -> None:
+    t, true = smooth_dataset(n=200, label_ratio=0.3, seed=4)
+    g = np.random.default_rng(0)
+    # frames whose brightness follows the reward, plus noise: (Z, 3 frames x RGB, 6, 6)
+    level = (true - true.min()) / np.ptp(true)
+    pixels = np.clip(level[:, None, None, None] * 200 + g.normal(0, 10, (200, 9, 6, 6)), 0, 255)
+    from dataclasses import replace
+
+    src = tmp_path / "pix.npz"
+    write_dataset(replace(t, extras={"pixels": pixels.astype(np.uint8)}), src)
+    out, rep = tmp_path / "out.npz", tmp_path / "r.json"
+    code, text = run(
+        "infer",
+        src,
+        out,
+        "--observations",
+        "pixels",
+        "--factors",
+        "pixels",
+        "--k",
+        "8",
+        "--report",
+        rep,
+    )
+    assert code == 0, text
+    weights = json.loads(rep.read_text())["factor_weights"]
+    channels = [f"frame{f}_{c}" for f in range(3) for c in "rgb"]
+    assert sorted(weights) == sorted([*channels, "action[0]", "action[1]"])
+    with np.load(out) as f:
+        assert f["pixels"].dtype == np.uint8  # every input key kept as it was
+        assert f["observations"].shape == (200, 4)
+    code, text = run("infer", src, out, "--observations", "nothing")
+    assert code == 2
+    assert "no array" in text

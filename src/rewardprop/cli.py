@@ -145,6 +145,10 @@ def infer(
         int | None, typer.Option(help="the paper's sequential slices of this many transitions")
     ] = None,
     next_obs: Annotated[bool, typer.Option(help="add next_observations as state factors")] = False,
+    observations: Annotated[
+        str | None,
+        typer.Option(help="use this array of IN as the state (e.g. pixels, with --factors pixels)"),
+    ] = None,
     validation: Annotated[float, typer.Option(help="share of given rewards held out")] = 0.2,
     neighbours: Annotated[str, typer.Option(help="auto, flat, hnsw, ivf, torch")] = "auto",
     device: Annotated[str, typer.Option(help="auto, cpu or cuda")] = "auto",
@@ -186,7 +190,7 @@ def infer(
                 model = make_method(method, random_state=seed)
                 model.validation_fraction = validation
                 stage(f"fit {method}")
-            model.fit(data)
+            model.fit(data if observations is None else data.with_observations_from(observations))
             stage("write")
             t0 = time.perf_counter()
             write_dataset(model.transform(data), dst_loc)

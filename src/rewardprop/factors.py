@@ -162,8 +162,8 @@ class FactorSpec:
 
     @classmethod
     def preset(cls, name: str, obs_dim: int, act_dim: int, method: int = 1) -> FactorSpec:
-        """``metaworld`` or ``dmc/<domain>`` (``dmc/walker-walk`` also works)."""
-        state, action = preset_blocks(name)
+        """``metaworld``, ``dmc/<domain>`` (``dmc/walker-walk`` also works) or ``pixels``."""
+        state, action = preset_blocks(name, obs_dim)
         return cls.method(method, obs_dim, act_dim, state, action)
 
     @classmethod
@@ -303,17 +303,36 @@ def _columns(name: str, cols: object) -> tuple[int, ...]:
     )
 
 
+def pixel_blocks(obs_dim: int, n_frames: int = 3) -> dict[str, tuple[int, int]]:
+    """One factor per RGB channel of each stacked frame, for observations that are flattened
+    ``(3 * n_frames, S, S)`` pixel arrays (``make-dataset --pixels``)."""
+    channels = 3 * n_frames
+    side = round(float(np.sqrt(obs_dim / channels)))
+    if channels * side * side != obs_dim:
+        raise InputError(
+            "factors",
+            f"'pixels' needs observations of {channels} x S x S values, got {obs_dim}",
+            "use --observations pixels on a dataset made with --pixels",
+        )
+    size = side * side
+    return {f"frame{c // 3}_{'rgb'[c % 3]}": (c * size, (c + 1) * size) for c in range(channels)}
+
+
 def preset_blocks(
-    name: str,
+    name: str, obs_dim: int | None = None
 ) -> tuple[dict[str, tuple[int, int]], dict[str, tuple[int, int]] | None]:
     """State and action blocks of a named preset."""
+    if name == "pixels":
+        if obs_dim is None:
+            raise InputError("factors", "'pixels' needs the observation width", "give obs_dim")
+        return pixel_blocks(obs_dim), None
     if name in {"metaworld", "mw"} or name.startswith("metaworld/"):
         return dict(METAWORLD_STATE_BLOCKS), dict(METAWORLD_ACTION_BLOCKS)
     if name.startswith("dmc/"):
         domain = name.removeprefix("dmc/").split("-")[0]
         if domain in DMC_OBSERVATION_FIELDS:
             return _fields_to_blocks(DMC_OBSERVATION_FIELDS[domain]), None
-    known = ["metaworld", *(f"dmc/{d}" for d in DMC_OBSERVATION_FIELDS)]
+    known = ["metaworld", "pixels", *(f"dmc/{d}" for d in DMC_OBSERVATION_FIELDS)]
     raise InputError("factors", f"unknown preset {name!r}", f"use one of {known}")
 
 

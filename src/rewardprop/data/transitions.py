@@ -41,7 +41,9 @@ def _as_float_matrix(name: str, value: Any, n: int | None) -> FloatArray:
     elif arr.ndim == 0:
         raise InputError(name, "is a scalar", "give one row per transition")
     if arr.dtype.kind != "f":
-        arr = arr.astype(np.float64)
+        # integers (pixels are uint8) are exact in float32 up to 2**24, at half the memory
+        small = arr.dtype.itemsize <= 2 or arr.dtype.kind == "b"
+        arr = arr.astype(np.float32 if small else np.float64)
     if n is not None and arr.shape[0] != n:
         raise InputError(
             name,
@@ -212,6 +214,29 @@ class Transitions:
         ids = np.zeros(self.n_transitions, dtype=np.int64)
         ids[1:] = np.cumsum(ends[:-1])
         return ids
+
+    def with_observations_from(self, key: str) -> Transitions:
+        """A copy whose observations are the extra array ``key`` flattened per transition
+        (e.g. the ``pixels`` of ``make-dataset --pixels``); next observations are dropped."""
+        if key not in self.extras:
+            raise InputError(
+                "observations",
+                f"the dataset has no array {key!r}",
+                f"use one of {sorted(self.extras)}",
+            )
+        arr = np.asarray(self.extras[key])
+        if arr.ndim < 1 or arr.shape[0] != self.n_transitions:
+            raise InputError(
+                key, f"has shape {arr.shape}", "use an array with one row per transition"
+            )
+        return replace(
+            self,
+            observations=arr.reshape(self.n_transitions, -1),
+            next_observations=None,
+            observation_fields=None,
+            layouts={},
+            metadata={**self.metadata, "task": None},
+        )
 
     def with_rewards(self, rewards: FloatArray, labelled: BoolArray | None = None) -> Transitions:
         """A copy with new rewards; `labelled` defaults to the finite entries."""
