@@ -242,3 +242,29 @@ def test_infer_on_pixels_with_the_channel_preset(tmp_path: Path) -> None:
     code, text = run("infer", src, out, "--observations", "nothing")
     assert code == 2
     assert "no array" in text
+
+
+@pytest.mark.sim
+def test_make_dataset_is_byte_for_byte_reproducible(tmp_path: Path) -> None:
+    import hashlib
+
+    digests = []
+    for name in ("a.npz", "b.npz"):
+        args = ("metaworld/button-press-v3", tmp_path / name, "--episodes", "2", "--seed", "7")
+        code, text = run("make-dataset", *args, "--max-steps", "25")
+        assert code == 0, text
+        digests.append(hashlib.sha256((tmp_path / name).read_bytes()).hexdigest())
+    assert digests[0] == digests[1]
+    code, text = run(
+        "make-dataset",
+        "dmc/cartpole-swingup",
+        "minari:test/cartpole-v0",
+        "--episodes",
+        "2",
+        "--max-steps",
+        "20",
+    )
+    assert code == 0, text
+    t = read_dataset("minari:test/cartpole-v0")
+    assert len(t) == 40
+    assert t.observation_fields == (("position", 3), ("velocity", 2))

@@ -372,10 +372,19 @@ def _write_minari(t: Transitions, loc: Location) -> None:
         )
     obs_space = t.metadata.get("minari_observation_space")
     act_space = t.metadata.get("minari_action_space")
+    obs_dtype, act_dtype = t.observations.dtype, t.actions.dtype
+    if obs_space is None and t.observation_fields:
+        # a list of pairs keeps the keys in their (native) order; a dict would be sorted
+        obs_space = gym.spaces.Dict(
+            [
+                (name, gym.spaces.Box(-np.inf, np.inf, (width,), dtype=obs_dtype))
+                for name, width in t.observation_fields
+            ]
+        )
     if obs_space is None:
-        obs_space = gym.spaces.Box(-np.inf, np.inf, (t.obs_dim,), dtype=np.float64)
+        obs_space = gym.spaces.Box(-np.inf, np.inf, (t.obs_dim,), dtype=obs_dtype)
     if act_space is None:
-        act_space = gym.spaces.Box(-np.inf, np.inf, (t.act_dim,), dtype=np.float64)
+        act_space = gym.spaces.Box(-np.inf, np.inf, (t.act_dim,), dtype=act_dtype)
     ids = t.episode_ids()
     bounds = np.flatnonzero(np.diff(ids)) + 1
     starts = np.r_[0, bounds]
