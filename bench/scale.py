@@ -93,7 +93,9 @@ def run_one(z: int, mode: str, threads: int, work: Path) -> dict[str, Any]:
     load_s = time.perf_counter() - t0
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", DegenerateInputWarning)
-        model = RewardPropagator(exact=mode == "exact", random_state=0).fit(data)
+        # exact mode: one held-out fold, since each fold is another dense O(Z^3) solve
+        params = {"exact": True, "validation_folds": 1} if mode == "exact" else {}
+        model = RewardPropagator(random_state=0, **params).fit(data)  # type: ignore[arg-type]
     t0 = time.perf_counter()
     write_dataset(model.transform(data), work / f"out_{z}_{mode}.npz")
     write_s = time.perf_counter() - t0

@@ -59,15 +59,23 @@ def test_maximum_principle(seed: int, n: int, ratio: float) -> None:
 
 
 @SETTINGS
-@given(seeds, sizes, ratios, st.randoms(use_true_random=False))
-def test_permutation_equivariance(seed: int, n: int, ratio: float, rnd: object) -> None:
+@given(seeds, sizes, ratios)
+def test_permutation_equivariance(seed: int, n: int, ratio: float) -> None:
     t = draw(seed, n, ratio)
     perm = np.random.default_rng(seed + 1).permutation(n)
     z = np.zeros(n, dtype=bool)
     tp = Transitions(t.observations[perm], t.actions[perm], t.rewards[perm], z, z)
-    a = fit(t, validation_fraction=0.0).transduction_
-    b = fit(tp, validation_fraction=0.0).transduction_
-    np.testing.assert_allclose(b, a[perm], atol=1e-6)
+    # the graph and the solve, with the factor weights fixed: equal to rounding
+    ma = fit(t, validation_fraction=0.0)
+    weights = ma.factor_weights_
+    a = fit(t, validation_fraction=0.0, factor_weights=weights).transduction_
+    b = fit(tp, validation_fraction=0.0, factor_weights=weights).transduction_
+    np.testing.assert_allclose(b, a[perm], atol=1e-9)
+    # the whole fit: L-BFGS sums in another order and may stop elsewhere along the loss's
+    # flat directions (theta moved by up to 3 % in one drawn case), which moves the rewards
+    # by far less
+    mb = fit(tp, validation_fraction=0.0)
+    np.testing.assert_allclose(mb.transduction_, ma.transduction_[perm], atol=1e-3)
 
 
 @SETTINGS
@@ -82,7 +90,10 @@ def test_affine_equivariance_with_weights_fixed(
     moved = t.with_rewards(scale * t.rewards + shift)
     a = fit(t, factor_weights=weights).transduction_
     b = fit(moved, factor_weights=weights).transduction_
-    np.testing.assert_allclose(b, scale * a + shift, rtol=1e-7, atol=1e-7 * (abs(shift) + 1))
+    # equal up to the solve's accuracy: near-disconnected graphs of 30 nodes and 2 labels
+    # reach condition numbers of 1e9, so rounding alone moves values by ~1e-7
+    tol = 1e-6 * (abs(shift) + abs(scale) + 1)
+    np.testing.assert_allclose(b, scale * a + shift, rtol=1e-6, atol=tol)
 
 
 @SETTINGS

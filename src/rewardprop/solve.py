@@ -26,8 +26,9 @@ F64 = npt.NDArray[np.float64]
 BoolArray = npt.NDArray[np.bool_]
 Solver = Literal["auto", "direct", "gmres", "bicgstab", "fixed_point", "torch_gmres"]
 SOLVERS = ("auto", "direct", "gmres", "bicgstab", "fixed_point", "torch_gmres")
-#: edges lighter than this do not count as a path to a label
-EDGE_EPS = 1e-10
+#: edges lighter than this do not count as a path to a label: a set of nodes that escapes to
+#: the labels only through lighter edges makes the solve as ill-conditioned as 1 / weight
+EDGE_EPS = 1e-6
 #: "auto" factorises directly up to this many unknowns, then uses GMRES
 DIRECT_LIMIT = 20_000
 
