@@ -35,10 +35,17 @@ def main() -> None:
     ap.add_argument("--tasks", nargs="+", default=list(TASKS))
     args = ap.parse_args()
     set_threads(1)
-    rows = []
+    RESULTS.mkdir(exist_ok=True)
+    csv_path = RESULTS / "core_accuracy.csv"
+    rows = _read_rows(csv_path)
+    done = {(r["task"], int(r["seed"])) for r in rows if r["mode"] == "sparse_exact_weights"}
     for task in args.tasks:
+        if all((task, seed) in done for seed in args.seeds):
+            continue
         data = make_dataset(task, args.episodes, seed=0)
         for seed in args.seeds:
+            if (task, seed) in done:
+                continue  # resumable: finished (task, seed) rows are kept
             masked, truth = mask_rewards(data, args.ratio, seed)
             exact_weights = None
             for mode in ("default", "exact", "sparse_exact_weights"):
@@ -76,12 +83,32 @@ def main() -> None:
                     {k: (round(v, 4) if isinstance(v, float) else v) for k, v in rows[-1].items()},
                     flush=True,
                 )
-    RESULTS.mkdir(exist_ok=True)
-    with (RESULTS / "core_accuracy.csv").open("w", newline="") as fh:
-        writer = csv.DictWriter(fh, fieldnames=list(rows[0]))
-        writer.writeheader()
-        writer.writerows(rows)
+            with csv_path.open("w", newline="") as fh:
+                writer = csv.DictWriter(fh, fieldnames=list(rows[0]))
+                writer.writeheader()
+                writer.writerows(rows)
     write_markdown(rows, args)
+
+
+def _read_rows(path: Path) -> list[dict[str, object]]:
+    if not path.exists():
+        return []
+    out: list[dict[str, object]] = []
+    with path.open() as fh:
+        for r in csv.DictReader(fh):
+            row: dict[str, object] = dict(r)
+            for key in ("seed", "n", "n_labelled", "n_held_out"):
+                row[key] = int(r[key])
+            for key in (
+                "mse_hidden",
+                "pearson_hidden",
+                "mse_held_out",
+                "estimate_ratio",
+                "seconds",
+            ):
+                row[key] = float(r[key])
+            out.append(row)
+    return out
 
 
 def write_markdown(rows: list[dict[str, object]], args: argparse.Namespace) -> None:

@@ -148,7 +148,9 @@ def main() -> None:
         print("RESULT " + json.dumps(row), flush=True)
         return
     make_pool()
-    rows = []
+    out = HERE / "results"
+    # rows of sizes not asked for this time are kept, so sizes can be (re)run one by one
+    rows = [r for r in _read_rows(out / "scale.csv") if r["Z"] not in args.sizes]
     for z in args.sizes:
         for mode in ("default", "exact"):
             if mode == "exact" and z > args.exact_max:
@@ -168,13 +170,31 @@ def main() -> None:
                 {k: (round(v, 3) if isinstance(v, float) else v) for k, v in rows[-1].items()},
                 flush=True,
             )
-    out = HERE / "results"
+    rows.sort(key=lambda r: (r["Z"], r["mode"]))
     out.mkdir(exist_ok=True)
     with (out / "scale.csv").open("w", newline="") as fh:
         w = csv.DictWriter(fh, fieldnames=list(rows[0]))
         w.writeheader()
         w.writerows(rows)
     write_report(rows, args, out)
+
+
+def _read_rows(path: Path) -> list[dict[str, Any]]:
+    if not path.exists():
+        return []
+    rows: list[dict[str, Any]] = []
+    with path.open() as fh:
+        for r in csv.DictReader(fh):
+            row: dict[str, Any] = {}
+            for key, value in r.items():
+                if key in ("mode", "backend", "solver"):
+                    row[key] = value
+                elif key in ("Z", "n_iter"):
+                    row[key] = int(value)
+                else:
+                    row[key] = float(value) if value not in ("", "None") else None
+            rows.append(row)
+    return rows
 
 
 def exponent(rows: list[dict[str, Any]], key: str) -> float:

@@ -214,3 +214,15 @@ def test_same_seed_same_result() -> None:
         a = RewardPropagator(k=10, random_state=5).fit(t).transduction_
         b = RewardPropagator(k=10, random_state=5).fit(t).transduction_
     np.testing.assert_array_equal(a, b)
+
+
+def test_split_rows_equals_fancy_indexing() -> None:
+    from rewardprop.solve import split_rows
+
+    g = np.random.default_rng(0)
+    W = sp.random(60, 60, density=0.2, random_state=1, format="csr")
+    keep = g.random(60) < 0.6
+    values = g.normal(size=60)
+    block, b = split_rows(W, keep, values)
+    np.testing.assert_allclose(block.toarray(), W[keep][:, keep].toarray())
+    np.testing.assert_allclose(b, W[keep][:, ~keep] @ values[~keep])

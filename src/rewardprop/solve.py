@@ -65,6 +65,31 @@ def reaching_nodes(W: sp.csr_matrix, targets: BoolArray, min_weight: float = EDG
     return out[:n]
 
 
+def split_rows(W: sp.csr_matrix, keep: BoolArray, values: F64) -> tuple[sp.csr_matrix, F64]:
+    """The block ``W[keep][:, keep]`` and ``W[keep][:, ~keep] @ values[~keep]`` in one pass.
+
+    Done on the CSR arrays directly: scipy's column fancy-indexing of a 1M x 1M matrix with
+    32M non-zeros took tens of seconds, this takes about one.
+    """
+    W = W.tocsr()
+    rows = np.flatnonzero(keep)
+    m = rows.size
+    starts, lengths = W.indptr[rows], np.diff(W.indptr)[rows]
+    offsets = np.repeat(starts - np.r_[0, np.cumsum(lengths)[:-1]], lengths)
+    pos = offsets + np.arange(int(lengths.sum()))
+    cols, vals = W.indices[pos], W.data[pos]
+    row_of = np.repeat(np.arange(m), lengths)
+    inside = keep[cols]
+    b = np.bincount(
+        row_of[~inside], weights=vals[~inside] * values[cols[~inside]], minlength=m
+    ).astype(np.float64)
+    new_index = np.full(W.shape[0], -1, dtype=np.int64)
+    new_index[rows] = np.arange(m)
+    indptr = np.r_[0, np.cumsum(np.bincount(row_of[inside], minlength=m))]
+    block = sp.csr_matrix((vals[inside], new_index[cols[inside]], indptr), shape=(m, m))
+    return block, b
+
+
 def _fixed_point(
     A_off: sp.csr_matrix, b: F64, x0: F64, tol: float, maxiter: int
 ) -> tuple[F64, int]:
@@ -224,7 +249,7 @@ def harmonic_solve(
     n_unreach = int(unreachable.sum())
     n_comp = 0
     if n_unreach:
-        sub = W[unreachable][:, unreachable]
+        sub, _ = split_rows(W, unreachable, np.zeros(n))
         n_comp = int(connected_components(sub, directed=True, connection="weak")[0])
         if fallback is None:
             fb = np.full(n, float(r_l.mean()))
@@ -240,13 +265,10 @@ def harmonic_solve(
             stacklevel=2,
         )
     free = ~lab & reach
-    fixed = ~free
     m = int(free.sum())
     if m == 0:
         return SolveResult(values, "none", 0, 0.0, n_unreach, n_comp, 0.0)
-    W_free = W[free]
-    W_ff = W_free[:, free].tocsr()
-    b = W_free[:, fixed] @ values[fixed]
+    W_ff, b = split_rows(W, free, values)
     A = (sp.identity(m, format="csr") - W_ff).tocsr()
     order: list[str]
     if solver != "auto":
