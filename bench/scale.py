@@ -258,8 +258,9 @@ def write_report(rows: list[dict[str, Any]], args: argparse.Namespace, out: Path
     lines = [
         "# Scale: cost against Z",
         "",
-        f"Command: `.venv/bin/python bench/scale.py --sizes {' '.join(map(str, args.sizes))} "
-        f"--exact-max {args.exact_max} --threads {args.threads}`",
+        f"Last command: `.venv/bin/python bench/scale.py --sizes "
+        f"{' '.join(map(str, args.sizes))} --exact-max {args.exact_max} --threads "
+        f"{args.threads}` (rows of other sizes are kept from earlier runs).",
         "",
         f"Machine: {machine_facts(args.threads)}. Data: Meta-World drawer-open-v3 "
         "(scripted-expert mixture), 39 + 4 columns, 10 % labels; one process per row.",
