@@ -457,8 +457,8 @@ class RewardPropagator:
             graph = self._graph(X, theta, energy, layout, p, device, seed, exact)
         fallback_base = lab.copy()
 
-        def fallback(mask: BoolArray) -> F64:
-            return self._fallback(X, rewards, mask, layout, p, energy, theta, device, seed)
+        def fallback(mask: BoolArray, nodes: BoolArray) -> F64:
+            return self._fallback(X, rewards, mask, nodes, layout, p, energy, theta, device, seed)
 
         with self._stage("solve"):
             res = self._solve(graph, fallback_base, rewards, fallback)
@@ -539,6 +539,7 @@ class RewardPropagator:
         X: np.ndarray,
         rewards: F64,
         lab: BoolArray,
+        nodes: BoolArray,
         layout: FeatureLayout,
         p: float,
         energy: Energy,
@@ -546,15 +547,14 @@ class RewardPropagator:
         device: str,
         seed: int,
     ) -> F64:
-        """Inductive prediction of every node from the labelled nodes alone."""
+        """Inductive prediction of ``nodes`` from the labelled nodes alone."""
         lab_idx = np.flatnonzero(lab)
         k = min(self.k, lab_idx.size)
         n_cand = (
             k if (self.f == "linear" and check_norm(self.norm) == 2.0) else min(2 * k, lab_idx.size)
         )
-        out = np.array(rewards, dtype=np.float64)
-        out[~lab] = _predict_from(
-            X[~lab],
+        return _predict_from(
+            X[nodes],
             X[lab_idx],
             rewards[lab_idx],
             layout,
@@ -567,14 +567,13 @@ class RewardPropagator:
             device,
             seed,
         )
-        return out
 
     def _solve(
         self,
         graph: sp.csr_matrix | np.ndarray,
         lab: BoolArray,
         rewards: F64,
-        fallback: Callable[[BoolArray], F64],
+        fallback: Callable[[BoolArray, BoolArray], F64],
         x0: F64 | None = None,
     ) -> SolveResult:
         if isinstance(graph, np.ndarray):
@@ -779,7 +778,7 @@ def _dense_reaching_nodes(W: F64, targets: BoolArray) -> BoolArray:
 
 
 def _dense_solve(
-    W: np.ndarray, lab: BoolArray, rewards: F64, fallback: Callable[[BoolArray], F64]
+    W: np.ndarray, lab: BoolArray, rewards: F64, fallback: Callable[[BoolArray, BoolArray], F64]
 ) -> SolveResult:
     """The paper's closed form ``R_U = inv(I - W_UU) W_UL R_L`` on a dense W."""
     # paper-faithful: only exact zeros (exp underflow) cut a path

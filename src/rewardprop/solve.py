@@ -212,7 +212,7 @@ def harmonic_solve(
     W: sp.csr_matrix,
     labelled: BoolArray,
     rewards: F64,
-    fallback: F64 | Callable[[BoolArray], F64] | None = None,
+    fallback: F64 | Callable[[BoolArray, BoolArray], F64] | None = None,
     solver: Solver = "auto",
     tol: float = 1e-8,
     maxiter: int = 20_000,
@@ -226,9 +226,9 @@ def harmonic_solve(
     W : (Z, Z) sparse row-stochastic matrix (rows of labelled nodes are ignored)
     labelled : (Z,) bool
     rewards : (Z,) given rewards where ``labelled`` (other entries ignored)
-    fallback : (Z,) values for unlabelled nodes that cannot reach a label, or a function of
-        the labelled mask that returns them (called only when such nodes exist); if None their
-        value is the mean given reward
+    fallback : (Z,) values for unlabelled nodes that cannot reach a label, or a function
+        ``(labelled, nodes) -> values of those nodes`` (called only when such nodes exist);
+        if None their value is the mean given reward
     x0 : (Z,) initial values for the iterative solvers (default: one propagation step from
         the mean given reward)
     device : where ``torch_gmres`` runs; on a CUDA device ``auto`` starts with it
@@ -252,12 +252,12 @@ def harmonic_solve(
         sub, _ = split_rows(W, unreachable, np.zeros(n))
         n_comp = int(connected_components(sub, directed=True, connection="weak")[0])
         if fallback is None:
-            fb = np.full(n, float(r_l.mean()))
+            fb = np.full(n_unreach, float(r_l.mean()))
         elif callable(fallback):
-            fb = fallback(lab)
+            fb = fallback(lab, unreachable)
         else:
-            fb = fallback
-        values[unreachable] = np.clip(fb[unreachable], lo, hi)
+            fb = np.asarray(fallback)[unreachable]
+        values[unreachable] = np.clip(fb, lo, hi)
         warnings.warn(
             f"{n_unreach} unlabelled node(s) in {n_comp} component(s) have no path to a "
             "labelled node; they get the fallback (nearest labelled neighbours)",
