@@ -1,0 +1,1 @@
+"""Offline RL on filled datasets. `adapter` is the only module that imports d3rlpy."""
