@@ -226,3 +226,14 @@ def test_split_rows_equals_fancy_indexing() -> None:
     block, b = split_rows(W, keep, values)
     np.testing.assert_allclose(block.toarray(), W[keep][:, keep].toarray())
     np.testing.assert_allclose(b, W[keep][:, ~keep] @ values[~keep])
+
+
+def test_whole_fit_is_permutation_equivariant_on_well_posed_data() -> None:
+    t, _ = smooth_dataset(n=800, seed=12, label_ratio=0.3)
+    perm = np.random.default_rng(0).permutation(800)
+    z = np.zeros(800, dtype=bool)
+    tp = Transitions(t.observations[perm], t.actions[perm], t.rewards[perm], z, z)
+    a = RewardPropagator(k=12, validation_fraction=0.0).fit(t)
+    b = RewardPropagator(k=12, validation_fraction=0.0).fit(tp)
+    np.testing.assert_allclose(b.theta_, a.theta_, rtol=1e-3)
+    np.testing.assert_allclose(b.transduction_, a.transduction_[perm], atol=1e-4)

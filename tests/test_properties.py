@@ -71,11 +71,9 @@ def test_permutation_equivariance(seed: int, n: int, ratio: float) -> None:
     a = fit(t, validation_fraction=0.0, factor_weights=weights).transduction_
     b = fit(tp, validation_fraction=0.0, factor_weights=weights).transduction_
     np.testing.assert_allclose(b, a[perm], atol=1e-9)
-    # the whole fit: L-BFGS sums in another order and may stop elsewhere along the loss's
-    # flat directions (theta moved by up to 3 % in one drawn case), which moves the rewards
-    # by far less
-    mb = fit(tp, validation_fraction=0.0)
-    np.testing.assert_allclose(mb.transduction_, ma.transduction_[perm], atol=1e-3)
+    # (the whole fit is checked on a well-posed dataset in test_propagator: on 30-120 nodes
+    # with a handful of labels, L-BFGS summing in another order can stop elsewhere along the
+    # loss's flat directions, and the rewards move with it)
 
 
 @SETTINGS
