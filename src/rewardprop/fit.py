@@ -135,7 +135,7 @@ class LeaveOneOut:
         return float(np.concatenate(vals).mean())
 
 
-def _predict_from(
+def predict_from(
     Xq: np.ndarray,
     Xb: np.ndarray,
     rb: F64,
@@ -220,7 +220,7 @@ def fit_linear(
     def validate(th: F64) -> float | None:
         if X_val is None or rv is None or len(rv) == 0:
             return None
-        pred = _predict_from(
+        pred = predict_from(
             X_val, X_train, r, layout, p, k, linear_energy(th), th, n_cand, backend, device, seed
         )
         return float(np.mean((pred - rv) ** 2)) * sd * sd
@@ -330,7 +330,7 @@ def fit_mlp(
     def val_mse() -> float | None:
         if X_val is None or rv is None or len(rv) == 0:
             return None
-        pred = _predict_from(
+        pred = predict_from(
             X_val, X_train, r, layout, p, n_cand, mlp, theta, n_cand, backend, device, seed
         )
         return float(np.mean((pred - rv) ** 2)) * sd * sd

@@ -18,10 +18,10 @@ from rewardprop.errors import DegenerateInputWarning, InputError
 from rewardprop.factors import FactorSpec, parse_factor_spec
 from rewardprop.fit import (
     FitResult,
-    _predict_from,
     fit_linear,
     fit_mlp,
     initial_theta,
+    predict_from,
     scale_columns,
 )
 from rewardprop.graph.edges import (
@@ -455,13 +455,12 @@ class RewardPropagator:
             energy = linear_energy(theta)
         with self._stage("graph"):
             graph = self._graph(X, theta, energy, layout, p, device, seed, exact)
-        fallback_base = lab.copy()
 
         def fallback(mask: BoolArray, nodes: BoolArray) -> F64:
             return self._fallback(X, rewards, mask, nodes, layout, p, energy, theta, device, seed)
 
         with self._stage("solve"):
-            res = self._solve(graph, fallback_base, rewards, fallback)
+            res = self._solve(graph, lab, rewards, fallback)
         values = res.values
         values[lab] = rewards[lab]
         val: dict[str, Any] = {"mse": float("nan"), "pearson": float("nan"), "n": 0}
@@ -553,7 +552,7 @@ class RewardPropagator:
         n_cand = (
             k if (self.f == "linear" and check_norm(self.norm) == 2.0) else min(2 * k, lab_idx.size)
         )
-        return _predict_from(
+        return predict_from(
             X[nodes],
             X[lab_idx],
             rewards[lab_idx],
@@ -690,7 +689,7 @@ class RewardPropagator:
         linear_p2 = self.f == "linear" and p == 2.0
         n_cand = k if linear_p2 else min(2 * k, self.features_.shape[0])
         with limited_threads():
-            return _predict_from(
+            return predict_from(
                 Xq,
                 self.features_,
                 self.transduction_,
