@@ -5,7 +5,11 @@ from __future__ import annotations
 import os
 import platform
 from collections.abc import Sequence
-from typing import Any
+from pathlib import Path
+from typing import TYPE_CHECKING, Any
+
+if TYPE_CHECKING:
+    from rewardprop.data.transitions import Transitions
 
 
 def machine_facts(threads: int = 1) -> str:
@@ -36,3 +40,27 @@ def markdown_table(rows: Sequence[dict[str, Any]], cols: Sequence[str]) -> list[
     lines = ["| " + " | ".join(cols) + " |", "|" + "---|" * len(cols)]
     lines += ["| " + " | ".join(fmt(r.get(c)) for c in cols) + " |" for r in rows]
     return lines
+
+
+DATA = Path(__file__).parent / "data"
+
+#: Transitions per benchmark dataset (40 Meta-World episodes of 500 steps, 20 dm_control
+#: episodes of 1000): small enough that every method runs in seconds on two cores.
+STUDY_TRANSITIONS = 20_000
+
+
+def study_dataset(task: str, transitions: int = STUDY_TRANSITIONS, seed: int = 0) -> Transitions:
+    """The benchmark dataset of a task, generated once with ``make_dataset`` and cached as NPZ.
+
+    Shared by the accuracy and policy studies so both see the same transitions.
+    """
+    from rewardprop.data.io import read_dataset, write_dataset
+    from rewardprop.envs import make_dataset, parse_task_id
+
+    steps = 500 if parse_task_id(task).suite == "metaworld" else 1000
+    episodes = max(1, transitions // steps)
+    path = DATA / f"study_{task.replace('/', '_')}_{episodes}ep_seed{seed}.npz"
+    if not path.exists():
+        DATA.mkdir(exist_ok=True)
+        write_dataset(make_dataset(task, episodes, seed=seed), path)
+    return read_dataset(path)
