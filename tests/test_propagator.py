@@ -237,3 +237,26 @@ def test_whole_fit_is_permutation_equivariant_on_well_posed_data() -> None:
     b = RewardPropagator(k=12, validation_fraction=0.0).fit(tp)
     np.testing.assert_allclose(b.theta_, a.theta_, rtol=1e-3)
     np.testing.assert_allclose(b.transduction_, a.transduction_[perm], atol=1e-4)
+
+
+def test_episode_edges_join_consecutive_steps_only_within_an_episode() -> None:
+    t, _ = smooth_dataset(n=300, episode_len=50)
+    plain = RewardPropagator(k=8, validation_fraction=0.0).fit(t)
+    model = RewardPropagator(k=8, validation_fraction=0.0, episode_edges=True).fit(t)
+    G, G0 = model.graph_, plain.graph_
+    assert G is not None and G0 is not None
+    ids = t.episode_ids()
+    i = np.arange(299)
+    same = ids[i] == ids[i + 1]
+    assert np.all(G[i[same], i[same] + 1].A1 > 0)
+    assert np.all(G[i[same] + 1, i[same]].A1 > 0)
+    # no step edge across an episode boundary unless k-NN put it there
+    cross = i[~same]
+    np.testing.assert_array_equal(G[cross, cross + 1].A1 > 0, G0[cross, cross + 1].A1 > 0)
+    np.testing.assert_allclose(np.asarray(G.sum(axis=1)).ravel(), 1.0, atol=1e-12)
+    assert G.diagonal().max() == 0
+    assert G.getnnz(axis=1).max() <= 8 + 2
+    lab = t.labelled_mask
+    np.testing.assert_array_equal(model.transduction_[lab], t.rewards[lab])
+    given = t.rewards[lab]
+    assert given.min() <= model.transduction_.min() and model.transduction_.max() <= given.max()

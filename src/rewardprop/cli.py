@@ -145,6 +145,9 @@ def infer(
         int | None, typer.Option(help="the paper's sequential slices of this many transitions")
     ] = None,
     next_obs: Annotated[bool, typer.Option(help="add next_observations as state factors")] = False,
+    episode_edges: Annotated[
+        bool, typer.Option(help="also join consecutive transitions of each episode")
+    ] = False,
     observations: Annotated[
         str | None,
         typer.Option(help="use this array of IN as the state (e.g. pixels, with --factors pixels)"),
@@ -182,6 +185,7 @@ def infer(
                     validation_fraction=validation,
                     neighbours=neighbours,
                     next_observations=next_obs,
+                    episode_edges=episode_edges,
                     random_state=seed,
                     device=device,
                     progress=stage,

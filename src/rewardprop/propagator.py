@@ -32,6 +32,7 @@ from rewardprop.graph.edges import (
     row_chunks,
     softmax_neg,
     top_k_by_energy,
+    with_episode_neighbours,
 )
 from rewardprop.graph.features import FeatureLayout, build_layout
 from rewardprop.graph.neighbours import BACKENDS, knn, resolve_device
@@ -85,6 +86,7 @@ PARAMETERS: dict[str, _Param] = {
     "fit_rounds": _Param(_is_int(0), "an int >= 0"),
     "max_train_queries": _Param(_opt_int(1), "None or an int >= 1"),
     "next_observations": _Param(lambda v: isinstance(v, bool), "True or False"),
+    "episode_edges": _Param(lambda v: isinstance(v, bool), "True or False"),
     "factor_weights": _Param(
         lambda v: v is None or isinstance(v, dict) or np.ndim(v) == 1,
         "None, a dict of factor name to weight, or one weight per factor",
@@ -144,6 +146,10 @@ class RewardPropagator:
         Labelled nodes whose leave-one-out error enters the loss (a random subset beyond this).
     next_observations : bool, default False
         Add every state factor again, computed on next_observations.
+    episode_edges : bool, default False
+        Also join every node to the previous and next transition of its episode (episodes end
+        at terminals and timeouts), weighted by the same learned energy; the k-NN edges stay.
+        Sparse mode only.
     factor_weights : dict or array or None, default None
         Fixed theta per factor (by name, or one per factor in order): skips the graph training,
         e.g. to reuse the weights learned on another dataset.
@@ -186,6 +192,7 @@ class RewardPropagator:
         fit_rounds: int = 3,
         max_train_queries: int | None = 20_000,
         next_observations: bool = False,
+        episode_edges: bool = False,
         factor_weights: dict[str, float] | np.ndarray | None = None,
         random_state: int | None = 0,
         device: str = "auto",
@@ -205,6 +212,7 @@ class RewardPropagator:
         self.fit_rounds = fit_rounds
         self.max_train_queries = max_train_queries
         self.next_observations = next_observations
+        self.episode_edges = episode_edges
         self.factor_weights = factor_weights
         self.random_state = random_state
         self.device = device
@@ -337,11 +345,12 @@ class RewardPropagator:
             X_all = layout.transform(t.observations, t.actions, t.next_observations)
         self.layout_ = layout
         starts = range(0, Z, block)
+        ids = t.episode_ids()
         results: list[tuple[slice, _BlockResult]] = []
         for a in starts:
             sl = slice(a, min(Z, a + block))
             results.append(
-                (sl, self._fit_block(X_all[sl], rewards_all[sl], lab[sl], layout, p, device))
+                (sl, self._fit_block(X_all[sl], rewards_all[sl], lab[sl], layout, p, device, ids[sl]))
             )
         self._collect(results, rewards_all, lab, layout, spec, X_all)
         return self
@@ -387,6 +396,7 @@ class RewardPropagator:
         layout: FeatureLayout,
         p: float,
         device: str,
+        episode_ids: np.ndarray,
     ) -> _BlockResult:
         seed = int(self.random_state or 0)
         rng = make_rng(self.random_state)
@@ -454,7 +464,7 @@ class RewardPropagator:
             theta = initial_theta(layout, p) * 100.0
             energy = linear_energy(theta)
         with self._stage("graph"):
-            graph = self._graph(X, theta, energy, layout, p, device, seed, exact)
+            graph = self._graph(X, theta, energy, layout, p, device, seed, exact, episode_ids)
 
         def fallback(mask: BoolArray, nodes: BoolArray) -> F64:
             return self._fallback(X, rewards, mask, nodes, layout, p, energy, theta, device, seed)
@@ -502,6 +512,7 @@ class RewardPropagator:
         device: str,
         seed: int,
         exact: bool,
+        episode_ids: np.ndarray,
     ) -> sp.csr_matrix | np.ndarray:
         Z = X.shape[0]
         if exact:
@@ -529,9 +540,15 @@ class RewardPropagator:
         self.diagnostics_["neighbour_recall"] = res.recall
         e = edge_energies(X, X, res.indices, layout.factor_starts, p, energy)
         e, nb = top_k_by_energy(e, res.indices, self.k)
+        if self.episode_edges:
+            e, nb = with_episode_neighbours(
+                e, nb, episode_ids, X, layout.factor_starts, p, energy
+            )
         w = softmax_neg(e)
         rows = np.repeat(np.arange(Z), nb.shape[1])
-        return sp.csr_matrix((w.ravel(), (rows, nb.ravel())), shape=(Z, Z))
+        graph = sp.csr_matrix((w.ravel(), (rows, nb.ravel())), shape=(Z, Z))
+        graph.eliminate_zeros()  # the episode candidates that were duplicates or missing
+        return graph
 
     def _fallback(
         self,

@@ -106,6 +106,42 @@ def top_k_by_energy(
     )
 
 
+def with_episode_neighbours(
+    energies: F64,
+    neighbours: npt.NDArray[np.int64],
+    episode_ids: np.ndarray,
+    X: np.ndarray,
+    factor_starts: np.ndarray,
+    p: float,
+    energy: Energy,
+) -> tuple[F64, npt.NDArray[np.int64]]:
+    """Add each node's previous and next transition of the same episode as candidates.
+
+    Their energy is the same learned ``f_theta`` of the factor distances, so the softmax still
+    decides how much they count; a step that is already a neighbour, or that does not exist
+    (episode start or end), gets an infinite energy, i.e. weight 0.
+    """
+    n = energies.shape[0]
+    ids = np.asarray(episode_ids)
+    idx = np.arange(n)
+    cols_e, cols_nb = [energies], [neighbours]
+    for shift in (-1, 1):
+        other = idx + shift
+        inside = (other >= 0) & (other < n)
+        other = np.where(inside, other, idx)
+        valid = inside & (ids[other] == ids)
+        valid &= ~np.any(neighbours == other[:, None], axis=1)
+        e = np.full(n, np.inf)
+        rows = np.flatnonzero(valid)
+        if rows.size:
+            e[rows] = edge_energies(
+                X[rows], X, other[rows, None], factor_starts, p, energy
+            ).reshape(-1)
+        cols_e.append(e[:, None])
+        cols_nb.append(np.where(valid, other, idx)[:, None].astype(np.int64))
+    return np.hstack(cols_e), np.hstack(cols_nb)
+
+
 class MLPEnergy:
     """f(l) = Linear-ReLU-Linear over the factor distances ``rho_f^2`` (torch, float64)."""
 
