@@ -32,17 +32,22 @@ out = Console()
 INFER_STAGES = ("read", "standardise", "fit", "neighbours", "graph", "validate", "solve", "write")
 
 
-@contextmanager
-def _progress(total: int, description: str) -> Iterator[Callable[[str], None]]:
-    """A rich progress bar; the yielded callback names the stage that starts now."""
-    columns = (
+def _bar() -> Progress:
+    return Progress(
         SpinnerColumn(),
         TextColumn("[progress.description]{task.description:<24}"),
         BarColumn(),
         TextColumn("{task.completed}/{task.total}"),
         TimeElapsedColumn(),
+        console=console,
+        transient=False,
     )
-    with Progress(*columns, console=console, transient=False) as bar:
+
+
+@contextmanager
+def _progress(total: int, description: str) -> Iterator[Callable[[str], None]]:
+    """A rich progress bar; the yielded callback names the stage that starts now."""
+    with _bar() as bar:
         task = bar.add_task(description, total=total)
         seen: list[str] = []
 
@@ -51,6 +56,20 @@ def _progress(total: int, description: str) -> Iterator[Callable[[str], None]]:
                 seen.append(stage)
                 bar.update(task, completed=min(total, len(seen) - 1))
             bar.update(task, description=stage)
+
+        yield advance
+        bar.update(task, completed=total, description="done")
+
+
+@contextmanager
+def _step_progress(total: int, description: str) -> Iterator[Callable[[int, str], None]]:
+    """A rich progress bar over ``total`` steps; the callback gets the steps done and what
+    is happening now."""
+    with _bar() as bar:
+        task = bar.add_task(description, total=total)
+
+        def advance(done: int, what: str) -> None:
+            bar.update(task, completed=min(total, done), description=what)
 
         yield advance
         bar.update(task, completed=total, description="done")
@@ -410,6 +429,120 @@ def demo(
         )
     except InputError as exc:
         _fail(exc)
+
+
+@app.command("train-policy")
+@_command
+def train_policy_cmd(
+    data: Annotated[
+        str, typer.Argument(metavar="DATA", help="filled dataset: .npz, .h5, minari:ID")
+    ],
+    out_dir: Annotated[
+        Path, typer.Argument(metavar="OUT", help="folder for policy.d3, config.json, curve.*")
+    ],
+    algo: Annotated[str, typer.Option(help="crr, iql, td3bc or bc (bc ignores rewards)")] = "crr",
+    steps: Annotated[int, typer.Option(help="gradient steps")] = 2000,
+    seed: Annotated[int, typer.Option(help="random seed")] = 0,
+    eval_task: Annotated[
+        str | None, typer.Option("--eval", help="task id to evaluate in during training")
+    ] = None,
+    eval_every: Annotated[
+        int | None, typer.Option(help="steps between evaluations (a divisor of --steps)")
+    ] = None,
+    eval_episodes: Annotated[int, typer.Option(help="episodes per evaluation")] = 5,
+    eval_max_steps: Annotated[
+        int | None, typer.Option(help="cap on evaluation episode length")
+    ] = None,
+    labelled_fraction: Annotated[
+        float | None,
+        typer.Option(
+            help="UDS batches: this share of each batch from the labelled transitions "
+            "(with rewards filled by --method zero)"
+        ),
+    ] = None,
+    reward_method: Annotated[
+        str | None, typer.Option(help="what filled the rewards (recorded in config.json)")
+    ] = None,
+    device: Annotated[str, typer.Option(help="cpu, auto, cuda or cuda:N")] = "cpu",
+    threads: ThreadsOpt = None,
+) -> None:
+    """Train an offline policy with d3rlpy on DATA and save it, its config and curve to OUT."""
+    _setup(threads)
+    from rewardprop.data.io import parse_location, read_dataset
+    from rewardprop.rl.training import ALGOS, save_run, train_policy
+
+    try:
+        if algo not in ALGOS:
+            raise InputError("algo", f"unknown algorithm {algo!r}", f"use one of {ALGOS}")
+        if out_dir.exists() and not out_dir.is_dir():
+            raise InputError("OUT", f"{out_dir} is a file", "give a folder for the run")
+        transitions = read_dataset(parse_location(data, "DATA"))
+        with _step_progress(steps, f"{algo} on {len(transitions):,} transitions") as bar:
+            trained = train_policy(
+                transitions,
+                algo,
+                steps,
+                seed,
+                eval_task=eval_task,
+                eval_every=eval_every,
+                eval_episodes=eval_episodes,
+                eval_max_steps=eval_max_steps,
+                labelled_fraction=labelled_fraction,
+                progress=bar,
+                device=device,
+                threads=threads,
+            )
+        method = "none (bc ignores rewards)" if algo == "bc" else reward_method
+        save_run(out_dir, trained, {"dataset": data, "reward_method": method})
+    except InputError as exc:
+        _fail(exc)
+    table = Table(title=f"rewardprop train-policy: {algo}", show_header=False)
+    table.add_row("gradient steps", f"{steps:,} ({trained.steps_per_second:.1f} per second)")
+    for p in trained.curve:
+        if p.return_mean == p.return_mean:
+            success = "" if p.success_rate != p.success_rate else f", success {p.success_rate:.2f}"
+            table.add_row(
+                f"step {p.step:,}", f"return {p.return_mean:.4g} ± {p.return_std:.3g}{success}"
+            )
+    table.add_row("saved", str(out_dir))
+    out.print(table)
+
+
+@app.command()
+@_command
+def evaluate(
+    policy: Annotated[
+        Path, typer.Argument(metavar="POLICY", help="OUT folder of train-policy or its policy.d3")
+    ],
+    task: Annotated[str, typer.Argument(help="metaworld/<name>-v3 or dmc/<domain>-<task>")],
+    episodes: Annotated[int, typer.Option(help="evaluation episodes")] = 10,
+    seed: Annotated[int, typer.Option(help="random seed (same seed, same scores)")] = 0,
+    max_steps: Annotated[int | None, typer.Option(help="cap on the episode length")] = None,
+    device: Annotated[str, typer.Option(help="cpu, auto, cuda or cuda:N")] = "cpu",
+    json_out: Annotated[bool, typer.Option("--json", help="print JSON")] = False,
+    threads: ThreadsOpt = None,
+) -> None:
+    """Roll POLICY out in TASK: mean and std of the return, and the success rate (Meta-World)."""
+    _setup(threads)
+    from rewardprop.rl.evaluation import evaluate_policy
+    from rewardprop.rl.training import load_policy
+
+    try:
+        learner = load_policy(policy, device)
+        with _step_progress(episodes, f"evaluating in {task}") as bar:
+            result = evaluate_policy(
+                learner, task, episodes, seed, max_steps, lambda done: bar(done, f"episode {done}")
+            )
+    except InputError as exc:
+        _fail(exc)
+    if json_out:
+        out.print_json(json.dumps(result.as_dict()))
+        return
+    success = "" if result.success_rate is None else f", success rate {result.success_rate:.2f}"
+    out.print(
+        f"{result.task}: return {result.return_mean:.4g} ± {result.return_std:.3g} "
+        f"over {result.episodes} episodes (seed {result.seed}){success}"
+    )
 
 
 def main() -> None:

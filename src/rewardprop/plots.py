@@ -86,3 +86,38 @@ def plot_heatmap(
     ax.set_title(title)
     fig.colorbar(im, ax=ax)
     return save_figure(fig, path)
+
+
+def plot_learning_curves(
+    path: str | Path,
+    steps: np.ndarray,
+    returns: Mapping[str, tuple[np.ndarray, np.ndarray]],
+    title: str,
+    success: Mapping[str, np.ndarray] | None = None,
+) -> Path:
+    """Return against gradient steps, one line per series with a ±std band; a second panel
+    of success rates when ``success`` is given (Meta-World)."""
+    plt = _pyplot()
+    n_panels = 2 if success else 1
+    fig, axes = plt.subplots(1, n_panels, figsize=(5.2 * n_panels, 3.8), squeeze=False)
+    x = np.asarray(steps, dtype=np.float64)
+    ax = axes[0][0]
+    for name, (mean, std) in returns.items():
+        m, s = np.asarray(mean, dtype=np.float64), np.asarray(std, dtype=np.float64)
+        ax.plot(x, m, marker="o", ms=3, label=name)
+        ax.fill_between(x, m - s, m + s, alpha=0.15)
+    ax.set_xlabel("gradient steps")
+    ax.set_ylabel("evaluation return")
+    ax.set_title(title)
+    if len(returns) > 1:
+        ax.legend(fontsize=7)
+    if success:
+        ax2 = axes[0][1]
+        for name, rate in success.items():
+            ax2.plot(x, np.asarray(rate, dtype=np.float64), marker="o", ms=3, label=name)
+        ax2.set_ylim(-0.05, 1.05)
+        ax2.set_xlabel("gradient steps")
+        ax2.set_ylabel("success rate")
+        if len(success) > 1:
+            ax2.legend(fontsize=7)
+    return save_figure(fig, path)

@@ -172,6 +172,12 @@ def _atomic_path(target: Path, is_dir: bool = False) -> Iterator[Path]:
         shutil.rmtree(tmp_dir, ignore_errors=True)
 
 
+def atomic_path(target: str | Path) -> contextlib.AbstractContextManager[Path]:
+    """A temporary path beside ``target`` that is renamed over it when the block succeeds
+    (and removed when it fails), for writers that need a file name (e.g. d3rlpy's ``save``)."""
+    return _atomic_path(Path(target))
+
+
 # ------------------------------------------------------------------------------------------
 # NPZ
 

@@ -1,0 +1,364 @@
+"""Train an offline policy (CRR, IQL, TD3+BC or BC) with d3rlpy on a filled dataset.
+
+The algorithms are d3rlpy 2.8's own, built from their config dataclasses with d3rlpy's
+defaults except one batch size for all (256, the batch of d3rlpy's CRR reproduction script;
+CRRConfig's own default is 100). Training runs d3rlpy's ``fitter`` with epochs of
+``eval_every`` gradient steps, writes no log folders (``NoopAdapterFactory``), and evaluates
+the policy with :func:`rewardprop.rl.evaluation.evaluate_policy` after each epoch.
+"""
+
+from __future__ import annotations
+
+import csv
+import io
+import json
+import math
+import time
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from rewardprop.data.transitions import Transitions
+from rewardprop.errors import InputError
+from rewardprop.rl.evaluation import evaluate_policy
+
+#: Offline algorithms by their CLI name; ``bc`` ignores rewards.
+ALGOS = ("crr", "iql", "td3bc", "bc")
+#: One batch size for every algorithm (d3rlpy's CRR reproduction script uses 256).
+BATCH_SIZE = 256
+#: File names inside a run folder.
+POLICY_FILE, CONFIG_FILE, CURVE_CSV, CURVE_PNG = (
+    "policy.d3",
+    "config.json",
+    "curve.csv",
+    "curve.png",
+)
+CURVE_COLUMNS = ("step", "return_mean", "return_std", "success_rate", "wall_seconds")
+
+#: ``progress(steps_done, what)``: called after every gradient step and before each evaluation.
+Progress = Callable[[int, str], None]
+
+
+@dataclass(frozen=True)
+class CurvePoint:
+    """One point of the learning curve; the scores are NaN without an evaluation task.
+
+    ``wall_seconds`` is the time since training started, evaluations included.
+    """
+
+    step: int
+    return_mean: float
+    return_std: float
+    success_rate: float
+    wall_seconds: float
+
+
+@dataclass
+class TrainedPolicy:
+    """A trained d3rlpy algorithm with its resolved config and learning curve.
+
+    Attributes
+    ----------
+    algo : the d3rlpy algorithm (``predict(observations) -> actions``)
+    config : JSON-able: the algorithm's resolved d3rlpy config and the run's settings
+    curve : one point per epoch of ``eval_every`` steps
+    train_seconds : time in gradient steps only (evaluations excluded)
+    """
+
+    algo: Any
+    config: dict[str, Any]
+    curve: list[CurvePoint] = field(default_factory=list)
+    train_seconds: float = 0.0
+
+    @property
+    def steps_per_second(self) -> float:
+        steps = int(self.config["steps"])
+        return steps / self.train_seconds if self.train_seconds > 0 else math.nan
+
+
+def algo_config(algo: str) -> Any:
+    """The d3rlpy config of an algorithm: d3rlpy's defaults, batch size :data:`BATCH_SIZE`.
+
+    CRR's defaults are the paper's: actor and critic lr 3e-4, beta 1.0, 4 action samples,
+    mean advantage, exponential weights clipped at 20, hard target updates every 100 steps.
+    """
+    from d3rlpy.algos import BCConfig, CRRConfig, IQLConfig, TD3PlusBCConfig
+
+    configs: dict[str, Callable[[], Any]] = {
+        "crr": lambda: CRRConfig(batch_size=BATCH_SIZE),
+        "iql": lambda: IQLConfig(batch_size=BATCH_SIZE),
+        "td3bc": lambda: TD3PlusBCConfig(batch_size=BATCH_SIZE),
+        "bc": lambda: BCConfig(batch_size=BATCH_SIZE),
+    }
+    if algo not in configs:
+        raise InputError("algo", f"unknown algorithm {algo!r}", f"use one of {', '.join(ALGOS)}")
+    return configs[algo]()
+
+
+def resolve_device(device: str) -> str | bool:
+    """d3rlpy's device argument for ``auto``, ``cpu``, ``cuda`` or ``cuda:N``."""
+    if device == "cpu":
+        return False
+    if device == "auto":
+        import torch
+
+        return "cuda:0" if torch.cuda.is_available() else False
+    if device == "cuda" or device.startswith("cuda:"):
+        return device if ":" in device else "cuda:0"
+    raise InputError("device", f"unknown device {device!r}", "use auto, cpu, cuda or cuda:N")
+
+
+def _quiet_d3rlpy() -> None:
+    """Drop d3rlpy's info lines (dataset info, model building) from the console.
+
+    d3rlpy logs through structlog to stdout at import; its lines would break the progress bar
+    and the CLI's output. Warnings and errors still show.
+    """
+    import logging
+
+    import structlog
+
+    structlog.configure(wrapper_class=structlog.make_filtering_bound_logger(logging.WARNING))
+
+
+def _policy_dataset(
+    t: Transitions, algo: str, labelled_fraction: float | None, seed: int
+) -> tuple[Any, Transitions]:
+    """The d3rlpy dataset to train on, and the record it was built from.
+
+    Actions are clipped to [-1, 1]: both simulators execute the clipped action (their boxes
+    are [-1, 1]) while the behaviour's noisy actions reach far beyond, and d3rlpy's policies
+    act inside [-1, 1] (CRR clamps its samples, TD3+BC and BC squash with tanh).
+    """
+    from dataclasses import replace
+
+    from rewardprop.rl.adapter import to_mdp_dataset
+
+    t = replace(t, actions=np.clip(np.asarray(t.actions), -1.0, 1.0))
+    if algo == "bc":
+        # BC never reads a reward: zeros stand in so that a dataset without any works
+        t = t.with_rewards(np.zeros(len(t)), labelled=t.labelled_mask)
+        if labelled_fraction is not None:
+            raise InputError(
+                "labelled_fraction", "has no effect on bc", "drop --labelled-fraction for bc"
+            )
+        return to_mdp_dataset(t), t
+    if labelled_fraction is not None:
+        from rewardprop.rl.sampling import UDSDataset
+
+        return UDSDataset(t, labelled_fraction, seed), t
+    return to_mdp_dataset(t), t
+
+
+def train_policy(
+    transitions: Transitions,
+    algo: str = "crr",
+    steps: int = 2000,
+    seed: int = 0,
+    *,
+    eval_task: str | None = None,
+    eval_every: int | None = None,
+    eval_episodes: int = 5,
+    eval_max_steps: int | None = None,
+    labelled_fraction: float | None = None,
+    progress: Progress | None = None,
+    device: str = "cpu",
+    threads: int | None = None,
+) -> TrainedPolicy:
+    """Train ``algo`` on ``transitions`` for ``steps`` gradient steps.
+
+    Parameters
+    ----------
+    transitions : every reward filled, except for ``bc``, which ignores rewards
+    algo : one of :data:`ALGOS`
+    steps : gradient steps; a multiple of ``eval_every``
+    seed : seeds d3rlpy (Python, numpy, torch), the UDS batches and the evaluations
+    eval_task : a task id to evaluate in after every ``eval_every`` steps (None: no evaluation)
+    eval_every : steps per epoch (default: ``steps``, one epoch)
+    eval_episodes : episodes per evaluation
+    eval_max_steps : cap on evaluation episode length (tests)
+    labelled_fraction : UDS batches: this share of each batch from the labelled transitions
+        (:mod:`rewardprop.rl.sampling`); None samples uniformly
+    progress : see :data:`Progress`
+    device : ``cpu``, ``auto``, ``cuda`` or ``cuda:N``
+    threads : torch/BLAS threads (default 1, or ``$REWARDPROP_THREADS``)
+    """
+    if isinstance(steps, bool) or int(steps) != steps or steps < 1:
+        raise InputError("steps", f"is {steps!r}", "give a positive number of gradient steps")
+    steps = int(steps)
+    every = steps if eval_every is None else int(eval_every)
+    if every < 1 or steps % every:
+        raise InputError(
+            "eval_every",
+            f"{every} does not divide steps {steps}",
+            "give --eval-every a divisor of --steps",
+        )
+    config = algo_config(algo)
+    d3_device = resolve_device(device)
+    if eval_task is not None:
+        from rewardprop.envs.registry import parse_task_id
+
+        eval_task = parse_task_id(eval_task).task_id  # fail before training, not after
+    import d3rlpy
+    from d3rlpy.logging import NoopAdapterFactory
+
+    from rewardprop.seeding import seed_everything
+    from rewardprop.threads import limited_threads
+
+    _quiet_d3rlpy()
+    with limited_threads(threads) as n_threads:
+        seed_everything(seed)
+        d3rlpy.seed(seed)
+        dataset, used = _policy_dataset(transitions, algo, labelled_fraction, seed)
+        learner = config.create(device=d3_device)
+        clipped = float(np.mean(np.any(np.asarray(transitions.actions) != used.actions, axis=1)))
+        trained = TrainedPolicy(
+            algo=learner,
+            config={
+                "algo": algo,
+                "d3rlpy_config": json.loads(config.serialize()),
+                "d3rlpy_version": d3rlpy.__version__,
+                "steps": steps,
+                "eval_every": every,
+                "eval_task": eval_task,
+                "eval_episodes": eval_episodes if eval_task else None,
+                "seed": int(seed),
+                "labelled_fraction": labelled_fraction,
+                "device": str(d3_device or "cpu"),
+                "threads": n_threads,
+                "n_transitions": len(transitions),
+                "n_labelled": transitions.n_labelled,
+                "share_of_actions_clipped": clipped,
+            },
+        )
+        started = time.perf_counter()
+        eval_seconds = 0.0
+
+        def on_step(_algo: Any, _epoch: int, total_step: int) -> None:
+            if progress is not None:
+                progress(total_step, "training")
+
+        for _epoch, _metrics in learner.fitter(
+            dataset,
+            n_steps=steps,
+            n_steps_per_epoch=every,
+            logger_adapter=NoopAdapterFactory(),
+            show_progress=False,
+            save_interval=steps + 1,  # NoopAdapter saves nothing anyway
+            callback=on_step,
+        ):
+            step = _epoch * every
+            scores = (math.nan, math.nan, math.nan)
+            if eval_task is not None:
+                if progress is not None:
+                    progress(step, f"evaluating at step {step}")
+                t0 = time.perf_counter()
+                ev = evaluate_policy(learner, eval_task, eval_episodes, seed, eval_max_steps)
+                eval_seconds += time.perf_counter() - t0
+                success = math.nan if ev.success_rate is None else ev.success_rate
+                scores = (ev.return_mean, ev.return_std, success)
+            trained.curve.append(CurvePoint(step, *scores, time.perf_counter() - started))
+        trained.train_seconds = time.perf_counter() - started - eval_seconds
+    trained.config["train_seconds"] = trained.train_seconds
+    trained.config["gradient_steps_per_second"] = trained.steps_per_second
+    return trained
+
+
+def curve_csv(curve: list[CurvePoint]) -> str:
+    """The learning curve as CSV text with the columns of :data:`CURVE_COLUMNS`."""
+    buf = io.StringIO()
+    writer = csv.writer(buf, lineterminator="\n")
+    writer.writerow(CURVE_COLUMNS)
+    for p in curve:
+        writer.writerow(
+            [
+                p.step,
+                f"{p.return_mean:.6g}",
+                f"{p.return_std:.6g}",
+                f"{p.success_rate:.6g}",
+                f"{p.wall_seconds:.3f}",
+            ]
+        )
+    return buf.getvalue()
+
+
+def read_curve(path: str | Path) -> list[CurvePoint]:
+    """Read a ``curve.csv`` written by :func:`save_run`."""
+    with open(path, newline="") as fh:
+        return [
+            CurvePoint(
+                int(r["step"]),
+                float(r["return_mean"]),
+                float(r["return_std"]),
+                float(r["success_rate"]),
+                float(r["wall_seconds"]),
+            )
+            for r in csv.DictReader(fh)
+        ]
+
+
+def plot_curve(path: str | Path, curve: list[CurvePoint], title: str) -> Path:
+    """Return (and success rate, when there is one) against gradient steps, as PNG."""
+    from rewardprop.plots import plot_learning_curves
+
+    steps = np.array([p.step for p in curve], dtype=np.float64)
+    mean = np.array([p.return_mean for p in curve])
+    std = np.array([p.return_std for p in curve])
+    success = np.array([p.success_rate for p in curve])
+    has_success = bool(np.isfinite(success).any())
+    return plot_learning_curves(
+        path,
+        steps,
+        {"return": (mean, std)},
+        title,
+        success={"return": success} if has_success else None,
+    )
+
+
+def save_run(out_dir: str | Path, trained: TrainedPolicy, provenance: Mapping[str, Any]) -> Path:
+    """Write ``policy.d3``, ``config.json``, ``curve.csv`` and ``curve.png`` into ``out_dir``.
+
+    Each file is written to a temporary name beside it and renamed, so a reader never sees a
+    half-written file. ``provenance`` (dataset path, reward method, ...) joins the config.
+    """
+    from rewardprop.data.io import atomic_path, write_text
+
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    with atomic_path(out / POLICY_FILE) as tmp:
+        trained.algo.save(str(tmp))
+    config = {**dict(provenance), **trained.config}
+    write_text(out / CONFIG_FILE, json.dumps(config, indent=2, default=str) + "\n")
+    write_text(out / CURVE_CSV, curve_csv(trained.curve))
+    if trained.curve and eval_scored(trained.curve):
+        with atomic_path(out / CURVE_PNG) as tmp:
+            plot_curve(tmp, trained.curve, f"{config['algo']} on {config.get('eval_task')}")
+    return out
+
+
+def eval_scored(curve: list[CurvePoint]) -> bool:
+    """Whether any point of the curve holds an evaluation."""
+    return any(math.isfinite(p.return_mean) for p in curve)
+
+
+def load_policy(path: str | Path, device: str = "cpu") -> Any:
+    """A saved policy: a run folder of :func:`save_run` or its ``policy.d3`` file."""
+    p = Path(path)
+    if p.is_dir():
+        p = p / POLICY_FILE
+    if not p.is_file():
+        raise InputError(
+            "POLICY", f"{p} does not exist", "give the OUT folder of train-policy or its policy.d3"
+        )
+    import d3rlpy
+
+    _quiet_d3rlpy()
+    try:
+        return d3rlpy.load_learnable(str(p), device=resolve_device(device))
+    except Exception as exc:  # unpickling a foreign file raises anything
+        raise InputError(
+            "POLICY", f"cannot load {p}: {exc}", "give a policy.d3 of train-policy"
+        ) from exc
