@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import argparse
 import csv
+import itertools
 import json
 import os
 import sys
@@ -64,13 +65,18 @@ FACTORISATIONS = ("method1", "method2", "method3", "method4")
 #: improvement options of TRAIN (parameters on top of the paper-faithful default)
 OPTIONS: dict[str, dict[str, Any]] = {
     "default": {},
-    "next_obs": {"next_observations": True},
+    "scale_search": {"scale_search": True},
     "episode_edges": {"episode_edges": True},
-    "mlp_f": {"f": "mlp"},
+    "next_obs": {"next_observations": True},
     "k16": {"k": 16},
     "k64": {"k": 64},
     "preset_blocks": {"factors": "preset"},
+    "mlp_f": {"f": "mlp"},
+    "scale_search+k64": {"scale_search": True, "k": 64},
+    "scale_search+episode_edges": {"scale_search": True, "episode_edges": True},
 }
+#: options too slow for every mask: run on the first seed only
+FIRST_SEED_ONLY = ("mlp_f",)
 
 COLS = (
     "task",
@@ -111,7 +117,7 @@ Job = dict[str, Any]
 
 
 # ----------------------------------------------------------------------------------------
-def jobs(kind: str, tasks: Iterable[str], ratios: Iterable[float], seeds: Iterable[int]) -> list[Job]:
+def jobs(kind: str, tasks: Iterable[str], ratios: Iterable[float], seeds: list[int]) -> list[Job]:
     out: list[Job] = []
     for task in tasks:
         for seed in seeds:
@@ -127,7 +133,8 @@ def jobs(kind: str, tasks: Iterable[str], ratios: Iterable[float], seeds: Iterab
                     out.append(_job(task, "train", 0.1, seed, factorization=fac))
             elif kind == "options":
                 for name in OPTIONS:
-                    out.append(_job(task, "train", 0.1, seed, option=name))
+                    if name not in FIRST_SEED_ONLY or seed == min(seeds):
+                        out.append(_job(task, "train", 0.1, seed, option=name))
     return out
 
 
@@ -235,11 +242,11 @@ def run_job(job: Job, transitions: int) -> tuple[Job, dict[str, Any], dict[str, 
             "n_unreachable": est.n_unreachable_,
             "theta": json.dumps({k: round(v, 4) for k, v in est.factor_weights_.items()}),
         }
-    if job["label_ratio"] == 0.1 and seed == 0 and job["norm"] == 2.0 and not job["option"]:
-        if job["factorization"] == "method1":
-            PREDS.mkdir(parents=True, exist_ok=True)
-            name = f"{task.replace('/', '_')}_{job['method']}.npz"
-            np.savez(PREDS / name, pred=pred[hidden], true=truth["rewards"][hidden])
+    first = job["label_ratio"] == 0.1 and seed == 0 and job["norm"] == 2.0
+    if first and not job["option"] and job["factorization"] == "method1":
+        PREDS.mkdir(parents=True, exist_ok=True)
+        name = f"{task.replace('/', '_')}_{job['method']}.npz"
+        np.savez(PREDS / name, pred=pred[hidden], true=truth["rewards"][hidden])
     return job, row, diag
 
 
@@ -276,8 +283,11 @@ def run(todo: list[Job], transitions: int, workers: int) -> None:
             finished, pending = wait(pending, return_when=FIRST_COMPLETED)
             for fut in finished:
                 job, row, diag = fut.result()
-                append_row(CSV_OPTIONS if job["option"] else CSV_MAIN,
-                           OPTION_COLS if job["option"] else COLS, row)
+                append_row(
+                    CSV_OPTIONS if job["option"] else CSV_MAIN,
+                    OPTION_COLS if job["option"] else COLS,
+                    row,
+                )
                 if diag is not None:
                     append_row(CSV_DIAG, DIAG_COLS, diag)
                 done += 1
@@ -350,9 +360,9 @@ def summarise(tasks: list[str], args: argparse.Namespace) -> None:
         f"Data: one dataset per task from `make-dataset`'s behaviour mixture, {args.transitions} "
         "transitions each (Meta-World: scripted experts with the noise mixture; dm_control: the "
         "SAC checkpoints). Each seed draws a different label mask and seeds the method. MSE on "
-        "the hidden rewards, mean ± std over seeds. TRAIN: the package default, which is the paper's "
-        "method (norm 2, Method 1 with one factor per state and per action column, linear f, "
-        "k = 32), one held-out fold; Methods 2-4 keep the per-column split. "
+        "the hidden rewards, mean ± std over seeds. TRAIN: the package default, which is "
+        "the paper's method (norm 2, Method 1 with one factor per state and per action "
+        "column, linear f, k = 32), one held-out fold; Methods 2-4 keep the per-column split. "
         "Baselines run on the same masks.",
         "",
     ]
@@ -507,10 +517,14 @@ def summarise(tasks: list[str], args: argparse.Namespace) -> None:
             "## Improvement options for TRAIN at 10 % (MSE, mean over masks)",
             "",
             "`default` is the paper-faithful configuration above; each other column changes one "
-            "thing: `next_obs` adds every state factor again on the next observation, "
+            "thing (or two, joined by +): `scale_search` picks a global factor for the learned "
+            "energy by the held-out labels' error on the whole graph (the fit's leave-one-out "
+            "loss only sees the labelled nodes, whose neighbours are far sparser), "
+            "`next_obs` adds every state factor again on the next observation, "
             "`episode_edges` adds an edge to the previous and next transition of the same "
             "episode to every node (weighted by the same learned energy), `mlp_f` the "
-            "Linear-ReLU-Linear energy, `k16`/`k64` the neighbour count, `preset_blocks` the "
+            "Linear-ReLU-Linear energy (first mask only: it is slow), `k16`/`k64` the neighbour "
+            "count, `preset_blocks` the "
             "task's named blocks (Meta-World: hand, gripper, objects, goal; dm_control: the "
             "observation keys) as factors instead of one factor per column.",
             "",
@@ -565,28 +579,44 @@ def claims(
     mono = 0
     drops = []
     for t in tasks:
-        m = [np.mean(by[(t, "train", q, 2.0, "method1")]) for q in ratios if by.get((t, "train", q, 2.0, "method1"))]
+        m = [
+            np.mean(by[(t, "train", q, 2.0, "method1")])
+            for q in ratios
+            if by.get((t, "train", q, 2.0, "method1"))
+        ]
         if len(m) == len(ratios):
             drops.append(m[-1] / m[0])
-            if all(b <= a * 1.05 for a, b in zip(m, m[1:], strict=False)):
+            if all(b <= a * 1.05 for a, b in itertools.pairwise(m)):
                 mono += 1
     if drops:
         out.append(
             f"- **MSE falls as the label ratio grows**: holds on {mono} of {len(drops)} tasks "
             f"monotonically (within 5 % noise); the MSE at {ratios[-1]:.0%} is "
             f"{np.median(drops):.2f}x the MSE at {ratios[0]:.0%} (median over tasks). "
-            + ("Verdict: confirmed." if mono >= 0.8 * len(drops) else "Verdict: mostly, not always.")
+            + (
+                "Verdict: confirmed."
+                if mono >= 0.8 * len(drops)
+                else "Verdict: mostly, not always."
+            )
         )
     # 2. the norm matters little
     spreads = []
     for t in tasks:
-        m = [np.mean(by[(t, "train", 0.1, p, "method1")]) for p in NORMS if by.get((t, "train", 0.1, p, "method1"))]
+        m = [
+            np.mean(by[(t, "train", 0.1, p, "method1")])
+            for p in NORMS
+            if by.get((t, "train", 0.1, p, "method1"))
+        ]
         if len(m) == len(NORMS):
             spreads.append(max(m) / min(m))
     if spreads:
         best_p = defaultdict(int)
         for t in tasks:
-            m = {p: np.mean(by[(t, "train", 0.1, p, "method1")]) for p in NORMS if by.get((t, "train", 0.1, p, "method1"))}
+            m = {
+                p: np.mean(by[(t, "train", 0.1, p, "method1")])
+                for p in NORMS
+                if by.get((t, "train", 0.1, p, "method1"))
+            }
             if len(m) == len(NORMS):
                 best_p[min(m, key=lambda p: m[p])] += 1
         out.append(
@@ -600,7 +630,11 @@ def claims(
     fac_best: dict[str, int] = defaultdict(int)
     n_fac = 0
     for t in tasks:
-        m = {f: np.mean(by[(t, "train", 0.1, 2.0, f)]) for f in FACTORISATIONS if by.get((t, "train", 0.1, 2.0, f))}
+        m = {
+            f: np.mean(by[(t, "train", 0.1, 2.0, f)])
+            for f in FACTORISATIONS
+            if by.get((t, "train", 0.1, 2.0, f))
+        }
         if len(m) == len(FACTORISATIONS):
             n_fac += 1
             fac_best[min(m, key=lambda f: m[f])] += 1
@@ -609,9 +643,13 @@ def claims(
             "- **Method 1 beats Methods 2, 3 and 4**: lowest MSE on "
             + ", ".join(f"{f} {fac_best.get(f, 0)}" for f in FACTORISATIONS)
             + f" of {n_fac} tasks. Verdict: "
-            + ("confirmed." if fac_best.get("method1", 0) >= 0.8 * n_fac else
-               "not confirmed on most tasks." if fac_best.get("method1", 0) < 0.5 * n_fac else
-               "partly confirmed.")
+            + (
+                "confirmed."
+                if fac_best.get("method1", 0) >= 0.8 * n_fac
+                else "not confirmed on most tasks."
+                if fac_best.get("method1", 0) < 0.5 * n_fac
+                else "partly confirmed."
+            )
         )
     # 4. within range, 5. fixed point
     if diag:
@@ -634,8 +672,11 @@ def claims(
             "point is not unique; they got the inductive fallback). Verdict: confirmed where "
             "every node reaches a label."
         )
-        ho = [(float(d["heldout_mse"]), float(d["true_mse"])) for d in diag
-              if d["option"] in ("", "default") and d["heldout_mse"] not in ("", "nan")]
+        ho = [
+            (float(d["heldout_mse"]), float(d["true_mse"]))
+            for d in diag
+            if d["option"] in ("", "default") and d["heldout_mse"] not in ("", "nan")
+        ]
         ho = [(a, b) for a, b in ho if np.isfinite(a) and b > 0]
         if ho:
             q = np.array([a / b for a, b in ho])
@@ -653,8 +694,12 @@ def main() -> None:
     ap.add_argument("--tasks", nargs="+", default=list(TASKS))
     ap.add_argument("--ratios", type=float, nargs="+", default=list(RATIOS))
     ap.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2])
-    ap.add_argument("--jobs", nargs="+", default=["grid", "ablation", "options"],
-                    choices=["grid", "ablation", "options"])
+    ap.add_argument(
+        "--jobs",
+        nargs="+",
+        default=["grid", "ablation", "options"],
+        choices=["grid", "ablation", "options"],
+    )
     ap.add_argument("--transitions", type=int, default=TRANSITIONS)
     ap.add_argument("--workers", type=int, default=2)
     ap.add_argument("--markdown-only", action="store_true")
@@ -666,7 +711,9 @@ def main() -> None:
         seen = {key(r) for r in read_csv(CSV_MAIN)} | {key(r) for r in read_csv(CSV_OPTIONS)}
         todo = []
         for kind in args.jobs:
-            todo += [j for j in jobs(kind, args.tasks, args.ratios, args.seeds) if key(j) not in seen]
+            todo += [
+                j for j in jobs(kind, args.tasks, args.ratios, args.seeds) if key(j) not in seen
+            ]
         print(f"{len(todo)} runs to do", flush=True)
         run(todo, args.transitions, args.workers)
     summarise(list(args.tasks), args)

@@ -62,6 +62,7 @@ def test_mask_infer_score_round_trip(tmp_path: Path, dataset: Path) -> None:
         ["--norm", "1.5", "--factors", "method2"],
         ["--solver", "gmres", "--next-obs"],
         ["--f", "mlp"],
+        ["--episode-edges", "--scale-search"],
     ],
 )
 def test_infer_options(tmp_path: Path, dataset: Path, options: list[str]) -> None:

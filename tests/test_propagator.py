@@ -260,3 +260,26 @@ def test_episode_edges_join_consecutive_steps_only_within_an_episode() -> None:
     np.testing.assert_array_equal(model.transduction_[lab], t.rewards[lab])
     given = t.rewards[lab]
     assert given.min() <= model.transduction_.min() and model.transduction_.max() <= given.max()
+
+
+def test_scale_search_picks_a_grid_scale_and_reports_the_weights_it_used() -> None:
+    from rewardprop.propagator import SCALE_GRID
+
+    t, _ = smooth_dataset(n=400, label_ratio=0.3)
+    model = RewardPropagator(k=8, scale_search=True, validation_folds=3).fit(t)
+    history = model.diagnostics_["scale_search"]
+    assert [h["scale"] for h in history] == list(SCALE_GRID)
+    best = min(history, key=lambda h: h["val_mse"])
+    assert model.diagnostics_["scale"] in SCALE_GRID
+    assert history[SCALE_GRID.index(model.diagnostics_["scale"])]["val_mse"] <= best[
+        "val_mse"
+    ] / 0.99 + 1e-15
+    # the fold that chose the scale is left out of the estimate
+    assert model.validation_["folds"] == 2
+    # the reported weights are the ones used: refitting with them gives the same rewards
+    fixed = RewardPropagator(
+        k=8, factor_weights=model.factor_weights_, validation_fraction=0.0
+    ).fit(t)
+    np.testing.assert_allclose(fixed.transduction_, model.transduction_, atol=1e-6)
+    lab = t.labelled_mask
+    np.testing.assert_array_equal(model.transduction_[lab], t.rewards[lab])

@@ -167,6 +167,9 @@ def infer(
     episode_edges: Annotated[
         bool, typer.Option(help="also join consecutive transitions of each episode")
     ] = False,
+    scale_search: Annotated[
+        bool, typer.Option(help="pick the energy's global scale on the whole graph")
+    ] = False,
     observations: Annotated[
         str | None,
         typer.Option(help="use this array of IN as the state (e.g. pixels, with --factors pixels)"),
@@ -205,6 +208,7 @@ def infer(
                     neighbours=neighbours,
                     next_observations=next_obs,
                     episode_edges=episode_edges,
+                    scale_search=scale_search,
                     random_state=seed,
                     device=device,
                     progress=stage,

@@ -6,7 +6,7 @@ import time
 import warnings
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import Any
 
 import numpy as np
@@ -46,6 +46,10 @@ BoolArray = npt.NDArray[np.bool_]
 MIN_LABELS_FOR_VALIDATION = 10
 #: folds are added until this many labels have been held out (or validation_folds is reached)
 MIN_HELD_OUT = 5_000
+#: candidate global scales of the learned energy for ``scale_search``
+SCALE_GRID = (0.001, 0.003, 0.01, 0.03, 0.1, 0.3, 1.0, 3.0, 10.0, 30.0, 100.0)
+#: the scale search ranks candidates; it needs no 1e-8 solve
+SCALE_SEARCH_TOL = 1e-5
 #: above this many nodes exact mode refuses (a dense Z x Z float64 matrix is 8 Z^2 bytes)
 EXACT_LIMIT = 40_000
 
@@ -87,6 +91,7 @@ PARAMETERS: dict[str, _Param] = {
     "max_train_queries": _Param(_opt_int(1), "None or an int >= 1"),
     "next_observations": _Param(lambda v: isinstance(v, bool), "True or False"),
     "episode_edges": _Param(lambda v: isinstance(v, bool), "True or False"),
+    "scale_search": _Param(lambda v: isinstance(v, bool), "True or False"),
     "factor_weights": _Param(
         lambda v: v is None or isinstance(v, dict) or np.ndim(v) == 1,
         "None, a dict of factor name to weight, or one weight per factor",
@@ -150,6 +155,10 @@ class RewardPropagator:
         Also join every node to the previous and next transition of its episode (episodes end
         at terminals and timeouts), weighted by the same learned energy; the k-NN edges stay.
         Sparse mode only.
+    scale_search : bool, default False
+        After the fit, choose one global factor c for the learned energy (``c * f_theta``,
+        c in ``SCALE_GRID``) by the held-out labels' error on the whole graph; the held-out
+        estimate then comes from the other folds when there are any. Sparse mode only.
     factor_weights : dict or array or None, default None
         Fixed theta per factor (by name, or one per factor in order): skips the graph training,
         e.g. to reuse the weights learned on another dataset.
@@ -193,6 +202,7 @@ class RewardPropagator:
         max_train_queries: int | None = 20_000,
         next_observations: bool = False,
         episode_edges: bool = False,
+        scale_search: bool = False,
         factor_weights: dict[str, float] | np.ndarray | None = None,
         random_state: int | None = 0,
         device: str = "auto",
@@ -213,6 +223,7 @@ class RewardPropagator:
         self.max_train_queries = max_train_queries
         self.next_observations = next_observations
         self.episode_edges = episode_edges
+        self.scale_search = scale_search
         self.factor_weights = factor_weights
         self.random_state = random_state
         self.device = device
@@ -350,7 +361,12 @@ class RewardPropagator:
         for a in starts:
             sl = slice(a, min(Z, a + block))
             results.append(
-                (sl, self._fit_block(X_all[sl], rewards_all[sl], lab[sl], layout, p, device, ids[sl]))
+                (
+                    sl,
+                    self._fit_block(
+                        X_all[sl], rewards_all[sl], lab[sl], layout, p, device, ids[sl]
+                    ),
+                )
             )
         self._collect(results, rewards_all, lab, layout, spec, X_all)
         return self
@@ -464,10 +480,24 @@ class RewardPropagator:
             theta = initial_theta(layout, p) * 100.0
             energy = linear_energy(theta)
         with self._stage("graph"):
-            graph = self._graph(X, theta, energy, layout, p, device, seed, exact, episode_ids)
+            parts = self._graph(X, theta, energy, layout, p, device, seed, exact, episode_ids)
+            graph = parts if isinstance(parts, np.ndarray) else _edge_weights(*parts)
 
         def fallback(mask: BoolArray, nodes: BoolArray) -> F64:
             return self._fallback(X, rewards, mask, nodes, layout, p, energy, theta, device, seed)
+
+        scale = 1.0
+        if self.scale_search and n_val and not isinstance(parts, np.ndarray):
+            with self._stage("scale search"):
+                scale = self._search_scale(
+                    parts, lab, val_idx, rewards, X, layout, p, energy, theta, device, seed
+                )
+            if scale != 1.0:
+                theta, energy = theta * scale, _scaled(energy, scale)
+                graph = _edge_weights(parts[0] * scale, parts[1])
+                if fit is not None:
+                    fit = replace(fit, theta=theta, energy=energy)
+        self.diagnostics_["scale"] = scale
 
         with self._stage("solve"):
             res = self._solve(graph, lab, rewards, fallback)
@@ -483,6 +513,9 @@ class RewardPropagator:
             folds = [val_idx] + [
                 np.sort(rest[i * n_val : (i + 1) * n_val]) for i in range(n_folds - 1)
             ]
+            if scale_searched := (self.scale_search and "scale" in self.diagnostics_):
+                # fold 0 chose the scale: estimate on the other folds when there are any
+                folds = folds[1:] or folds
             preds, truths = [], []
             with self._stage("validate"):
                 for fold in folds:
@@ -497,6 +530,7 @@ class RewardPropagator:
                 "pearson": pearson(pred, truth),
                 "n": int(pred.size),
                 "folds": len(folds),
+                "scale_fold_reused": bool(scale_searched and len(folds) == 1 and n_folds == 1),
                 "pred": pred,
                 "truth": truth,
             }
@@ -513,7 +547,8 @@ class RewardPropagator:
         seed: int,
         exact: bool,
         episode_ids: np.ndarray,
-    ) -> sp.csr_matrix | np.ndarray:
+    ) -> np.ndarray | tuple[F64, npt.NDArray[np.int64]]:
+        """The dense weights (exact mode) or each node's k edge energies and neighbours."""
         Z = X.shape[0]
         if exact:
             if Z > EXACT_LIMIT:
@@ -541,14 +576,53 @@ class RewardPropagator:
         e = edge_energies(X, X, res.indices, layout.factor_starts, p, energy)
         e, nb = top_k_by_energy(e, res.indices, self.k)
         if self.episode_edges:
-            e, nb = with_episode_neighbours(
-                e, nb, episode_ids, X, layout.factor_starts, p, energy
-            )
-        w = softmax_neg(e)
-        rows = np.repeat(np.arange(Z), nb.shape[1])
-        graph = sp.csr_matrix((w.ravel(), (rows, nb.ravel())), shape=(Z, Z))
-        graph.eliminate_zeros()  # the episode candidates that were duplicates or missing
-        return graph
+            e, nb = with_episode_neighbours(e, nb, episode_ids, X, layout.factor_starts, p, energy)
+        return e, nb
+
+    def _search_scale(
+        self,
+        parts: tuple[F64, npt.NDArray[np.int64]],
+        lab: BoolArray,
+        val_idx: np.ndarray,
+        rewards: F64,
+        X: np.ndarray,
+        layout: FeatureLayout,
+        p: float,
+        energy: Energy,
+        theta: F64,
+        device: str,
+        seed: int,
+    ) -> float:
+        """The global scale c of the learned energy that best predicts the held-out labels
+        on the whole graph (unlabelled nodes included).
+
+        The fit scores theta by leave-one-out among labelled nodes only, whose neighbours are
+        about ``1/label_ratio`` times sparser than in the full graph, so its temperature can be
+        far off for the transductive solve. Scaling every energy by c keeps each node's
+        neighbour ranking, so only the softmax and the solve are redone per candidate.
+        """
+        e, nb = parts
+        mask = lab.copy()
+        mask[val_idx] = False
+        history = []
+        best, best_mse = 1.0, np.inf
+        for c in SCALE_GRID:
+
+            def fb(m: BoolArray, nodes: BoolArray, c: float = c) -> F64:
+                en = _scaled(energy, c)
+                return self._fallback(X, rewards, m, nodes, layout, p, en, theta * c, device, seed)
+
+            with warnings.catch_warnings():
+                # unreachable nodes at a candidate scale are counted in the history instead
+                warnings.simplefilter("ignore", DegenerateInputWarning)
+                res = self._solve(_edge_weights(e * c, nb), mask, rewards, fb, tol=SCALE_SEARCH_TOL)
+            mse = float(np.mean((res.values[val_idx] - rewards[val_idx]) ** 2))
+            history.append({"scale": c, "val_mse": mse, "n_unreachable": res.n_unreachable})
+            # a candidate must beat the current best by 1 % (noise) to move away from c = 1
+            if mse < best_mse * (0.99 if best == 1.0 and np.isfinite(best_mse) else 1.0):
+                best, best_mse = c, mse
+        self.diagnostics_["scale_search"] = history
+        return best
 
     def _fallback(
         self,
@@ -591,6 +665,7 @@ class RewardPropagator:
         rewards: F64,
         fallback: Callable[[BoolArray, BoolArray], F64],
         x0: F64 | None = None,
+        tol: float | None = None,
     ) -> SolveResult:
         if isinstance(graph, np.ndarray):
             return _dense_solve(graph, lab, rewards, fallback)
@@ -600,7 +675,7 @@ class RewardPropagator:
             rewards,
             fallback,
             solver=self.solver,  # type: ignore[arg-type]
-            tol=self.tol,
+            tol=self.tol if tol is None else tol,
             x0=x0,
             device=self._device,
         )
@@ -736,6 +811,27 @@ class RewardPropagator:
 
     def fit_transform(self, transitions: Transitions) -> Transitions:
         return self.fit(transitions).transform(transitions)
+
+
+def _edge_weights(e: F64, nb: npt.NDArray[np.int64]) -> sp.csr_matrix:
+    """Row-softmax of ``-e`` over each node's candidates as a CSR matrix."""
+    Z = e.shape[0]
+    w = softmax_neg(e)
+    rows = np.repeat(np.arange(Z), nb.shape[1])
+    graph = sp.csr_matrix((w.ravel(), (rows, nb.ravel())), shape=(Z, Z))
+    graph.eliminate_zeros()  # the episode candidates that were duplicates or missing
+    return graph
+
+
+def _scaled(energy: Energy, c: float) -> Energy:
+    if c == 1.0:
+        return energy
+
+    def scaled(rho_sq: F64) -> F64:
+        out: F64 = c * energy(rho_sq)
+        return out
+
+    return scaled
 
 
 @dataclass
