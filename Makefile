@@ -23,7 +23,7 @@ $(VENV)/.demo: $(DEPS) $(VENV)/.torch
 	touch $@
 
 $(VENV)/.test: $(DEPS) $(VENV)/.torch
-	$(PIP) install --quiet -c constraints.txt -e ".[sim,rl,minari,dev]"
+	$(PIP) install --quiet -c constraints.txt -e ".[sim,rl,minari,distributed,dev]"
 	touch $@ $(VENV)/.demo
 
 demo: $(VENV)/.demo

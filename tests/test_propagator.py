@@ -271,9 +271,10 @@ def test_scale_search_picks_a_grid_scale_and_reports_the_weights_it_used() -> No
     assert [h["scale"] for h in history] == list(SCALE_GRID)
     best = min(history, key=lambda h: h["val_mse"])
     assert model.diagnostics_["scale"] in SCALE_GRID
-    assert history[SCALE_GRID.index(model.diagnostics_["scale"])]["val_mse"] <= best[
-        "val_mse"
-    ] / 0.99 + 1e-15
+    assert (
+        history[SCALE_GRID.index(model.diagnostics_["scale"])]["val_mse"]
+        <= best["val_mse"] / 0.99 + 1e-15
+    )
     # the fold that chose the scale is left out of the estimate
     assert model.validation_["folds"] == 2
     # the reported weights are the ones used: refitting with them gives the same rewards

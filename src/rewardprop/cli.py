@@ -439,6 +439,77 @@ def demo(
         _fail(exc)
 
 
+@app.command()
+@_command
+def sweep(
+    sources: Annotated[list[str], typer.Argument(metavar="DATA...")],
+    out_dir: Annotated[Path, typer.Option("--out", help="folder for the filled datasets")],
+    ratio: Annotated[
+        list[float], typer.Option(help="label ratio(s) to mask to (repeat the option)")
+    ],
+    seeds: Annotated[int, typer.Option(help="label masks per ratio (seeds 0..N-1)")] = 3,
+    method: Annotated[list[str], typer.Option(help="method(s), as for infer")] = ["train"],  # noqa: B006
+    address: Annotated[
+        str | None, typer.Option(help="Ray cluster ('auto', 'ray://host:port'); default local")
+    ] = None,
+    cpus: Annotated[int | None, typer.Option(help="local Ray workers (default all cores)")] = None,
+) -> None:
+    """Many masked inference runs at once (datasets x ratios x masks x methods) on Ray.
+
+    Writes every filled dataset and sweep.csv (one row per run: held-out and true MSE, time)
+    into --out.
+    """
+    import csv
+    import io
+
+    from rewardprop.data.io import write_text
+    from rewardprop.distributed import mask_runs, run_all
+
+    try:
+        runs = mask_runs(sources, out_dir, ratio, list(range(seeds)), method)
+        with _step_progress(len(runs), "runs") as step:
+            done: list[dict[str, Any]] = []
+
+            def tick(row: dict[str, Any]) -> None:
+                done.append(row)
+                step(len(done), f"{Path(row['source']).stem} {row['method']} r={row['ratio']:g}")
+
+            rows = run_all(runs, address=address, num_cpus=cpus, progress=tick)
+    except InputError as exc:
+        _fail(exc)
+    cols = [
+        "source",
+        "method",
+        "ratio",
+        "seed",
+        "n",
+        "n_labelled",
+        "heldout_mse",
+        "mse",
+        "pearson",
+        "seconds",
+        "target",
+    ]
+    buf = io.StringIO()
+    writer = csv.DictWriter(buf, fieldnames=cols, extrasaction="ignore")
+    writer.writeheader()
+    writer.writerows(rows)
+    write_text(out_dir / "sweep.csv", buf.getvalue())
+    table = Table("data", "method", "ratio", "seed", "held-out MSE", "true MSE", "s")
+    for r in rows:
+        table.add_row(
+            Path(r["source"]).stem,
+            r["method"],
+            f"{r['ratio']:g}",
+            str(r["seed"]),
+            _fmt(r["heldout_mse"]),
+            _fmt(r["mse"]),
+            f"{r['seconds']:.1f}",
+        )
+    out.print(table)
+    out.print(f"{len(rows)} runs; filled datasets and sweep.csv in {out_dir}")
+
+
 @app.command("train-policy")
 @_command
 def train_policy_cmd(
