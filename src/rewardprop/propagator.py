@@ -50,6 +50,9 @@ MIN_HELD_OUT = 5_000
 SCALE_GRID = (0.001, 0.003, 0.01, 0.03, 0.1, 0.3, 1.0, 3.0, 10.0, 30.0, 100.0)
 #: the scale search ranks candidates; it needs no 1e-8 solve
 SCALE_SEARCH_TOL = 1e-5
+#: the held-out folds estimate an MSE; a 1e-6 relative residual moves it by far less than
+#: its sampling error
+VALIDATION_TOL = 1e-6
 #: above this many nodes exact mode refuses (a dense Z x Z float64 matrix is 8 Z^2 bytes)
 EXACT_LIMIT = 40_000
 
@@ -521,7 +524,9 @@ class RewardPropagator:
                 for fold in folds:
                     mask = lab.copy()
                     mask[fold] = False
-                    res_v = self._solve(graph, mask, rewards, fallback, x0=values)
+                    res_v = self._solve(
+                        graph, mask, rewards, fallback, x0=values, tol=max(self.tol, VALIDATION_TOL)
+                    )
                     preds.append(res_v.values[fold])
                     truths.append(rewards[fold])
             pred, truth = np.concatenate(preds), np.concatenate(truths)

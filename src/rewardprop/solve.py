@@ -29,8 +29,10 @@ SOLVERS = ("auto", "direct", "gmres", "bicgstab", "fixed_point", "torch_gmres")
 #: edges lighter than this do not count as a path to a label: a set of nodes that escapes to
 #: the labels only through lighter edges makes the solve as ill-conditioned as 1 / weight
 EDGE_EPS = 1e-6
-#: "auto" factorises directly up to this many unknowns, then uses GMRES
-DIRECT_LIMIT = 20_000
+#: "auto" factorises directly up to this many unknowns, then uses GMRES: beyond it a k-NN
+#: graph in many dimensions fills the LU factors (54 s at 10k humanoid nodes, against 1 s)
+DIRECT_LIMIT = 2_000
+GMRES_RESTART = 50
 
 
 @dataclass(frozen=True)
@@ -198,8 +200,9 @@ def _krylov(
             x0=x0,
             rtol=tol,
             atol=0.0,
-            restart=50,
-            maxiter=maxiter,
+            restart=GMRES_RESTART,
+            # scipy counts restart cycles; maxiter bounds the inner iterations
+            maxiter=max(1, -(-maxiter // GMRES_RESTART)),
             callback=cb,
             callback_type="pr_norm",
         )
@@ -215,7 +218,7 @@ def harmonic_solve(
     fallback: F64 | Callable[[BoolArray, BoolArray], F64] | None = None,
     solver: Solver = "auto",
     tol: float = 1e-8,
-    maxiter: int = 20_000,
+    maxiter: int = 5_000,
     x0: F64 | None = None,
     device: str = "cpu",
 ) -> SolveResult:
