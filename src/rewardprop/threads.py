@@ -63,3 +63,20 @@ def limited_threads(n: int | None = None) -> Iterator[int]:
             yield n
     finally:
         torch.set_num_threads(before)
+
+
+@contextlib.contextmanager
+def faiss_threads() -> Iterator[int]:
+    """Run FAISS on every core even inside :func:`limited_threads`.
+
+    faiss-cpu ships an OpenMP build of OpenBLAS that shares libgomp with FAISS, so limiting
+    BLAS to one thread also put FAISS on one thread: the 1M-node HNSW build and search took
+    72 s instead of 34 s. This lifts the OpenMP limit for the FAISS call only.
+    """
+    import faiss
+    from threadpoolctl import threadpool_limits
+
+    n = os.cpu_count() or 1
+    with threadpool_limits(limits=n, user_api="openmp"):
+        faiss.omp_set_num_threads(n)
+        yield n

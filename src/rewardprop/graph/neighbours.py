@@ -16,6 +16,7 @@ import numpy.typing as npt
 
 from rewardprop.errors import InputError
 from rewardprop.seeding import make_rng
+from rewardprop.threads import faiss_threads
 
 Backend = Literal["auto", "flat", "hnsw", "ivf", "torch"]
 BACKENDS = ("auto", "flat", "hnsw", "ivf", "torch")
@@ -63,6 +64,13 @@ def _drop_self(
 
 
 def _faiss_search(
+    base: np.ndarray, queries: np.ndarray, k: int, backend: str, seed: int
+) -> tuple[np.ndarray, np.ndarray]:
+    with faiss_threads():
+        return _faiss_search_inner(base, queries, k, backend, seed)
+
+
+def _faiss_search_inner(
     base: np.ndarray, queries: np.ndarray, k: int, backend: str, seed: int
 ) -> tuple[np.ndarray, np.ndarray]:
     import faiss
