@@ -501,6 +501,7 @@ class RewardPropagator:
                 if fit is not None:
                     fit = replace(fit, theta=theta, energy=energy)
         self.diagnostics_["scale"] = scale
+        del parts  # the candidate energies and indices: 16 bytes per edge, not needed again
 
         with self._stage("solve"):
             res = self._solve(graph, lab, rewards, fallback)
@@ -820,11 +821,14 @@ class RewardPropagator:
 
 def _edge_weights(e: F64, nb: npt.NDArray[np.int64]) -> sp.csr_matrix:
     """Row-softmax of ``-e`` over each node's candidates as a CSR matrix."""
-    Z = e.shape[0]
+    Z, k = e.shape
     w = softmax_neg(e)
-    rows = np.repeat(np.arange(Z), nb.shape[1])
-    graph = sp.csr_matrix((w.ravel(), (rows, nb.ravel())), shape=(Z, Z))
+    # straight to CSR (k entries per row, no COO copy): 12 bytes per edge at 1M nodes
+    index_dtype = np.int32 if Z < 2**31 else np.int64
+    indptr = np.arange(0, Z * k + 1, k, dtype=index_dtype)
+    graph = sp.csr_matrix((w.ravel(), nb.ravel().astype(index_dtype), indptr), shape=(Z, Z))
     graph.eliminate_zeros()  # the episode candidates that were duplicates or missing
+    graph.sort_indices()
     return graph
 
 
