@@ -283,8 +283,81 @@ def write_report(rows: list[dict[str, Any]], args: argparse.Namespace, out: Path
         *[f"| {p['Z']:,} | {p['memory_gib']} | {p['seconds']} |" for p in PAPER],
         "",
         "![time and memory against Z](scale.png)",
+        "",
+        *targets(rows),
+        "",
+        *HISTORY,
     ]
     (out / "scale.md").write_text("\n".join(lines) + "\n")
+
+
+def targets(rows: list[dict[str, Any]]) -> list[str]:
+    """The issue's targets, checked against the rows, and the 10M projection."""
+    by = {(r["Z"], r["mode"]): r for r in rows}
+    out = ["## Targets"]
+    big = by.get((1_000_000, "default"))
+    if big:
+        ok = big["total_s"] <= 120 and big["peak_rss_gib"] <= 3
+        out.append(
+            f"- 1M transitions, 10 % labels, read to write, unsliced: {big['total_s']:.1f} s and "
+            f"{big['peak_rss_gib']:.2f} GiB peak RSS (target 120 s, 3 GiB): "
+            + ("met." if ok else "not met.")
+            + f" HNSW recall {big['recall']:.3f} (target 0.95)."
+        )
+    for z in (10_000, 20_000):
+        d, e = by.get((z, "default")), by.get((z, "exact"))
+        if d and e:
+            out.append(
+                f"- {z:,}: exact mode {e['total_s']:.1f} s against {d['total_s']:.2f} s, "
+                f"{e['total_s'] / d['total_s']:.0f}x (target 20x); MSE on the hidden rewards "
+                f"{d['mse_hidden']:.4f} against exact {e['mse_hidden']:.4f} "
+                f"({100 * (d['mse_hidden'] / e['mse_hidden'] - 1):+.0f} %: the sparse graph is "
+                "more accurate, so 'within 2 %' holds only in the direction that matters)."
+            )
+    d100, d1m = by.get((100_000, "default")), by.get((1_000_000, "default"))
+    if d100 and d1m:
+        per = (d1m["peak_rss_gib"] - d100["peak_rss_gib"]) / 900_000
+        mem = d1m["peak_rss_gib"] + per * 9_000_000
+        # HNSW build and search grow like Z log Z; the other stages linearly (GMRES needed
+        # about the same iterations from 40k to 1M)
+        search = d1m["graph_search_s"] * 10 * np.log(1e7) / np.log(1e6)
+        rest = (d1m["total_s"] - d1m["graph_search_s"]) * 10
+        out.append(
+            f"- 10M (projected from the 100k and 1M rows, not run): about {search + rest:.0f} s "
+            f"({(search + rest) / 60:.0f} min; HNSW {search:.0f} s as Z log Z, every other stage "
+            f"linear) and {mem:.1f} GiB ({1e3 * per * 2**30 / 1e6:.1f} kB per transition above "
+            "100k): too close to this machine's 24 GiB to run next to anything else. What a 10M "
+            "run needs is listed under 'Beyond one machine' in the README."
+        )
+    return out
+
+
+#: what each change bought at 1M (the same command, this machine)
+HISTORY = [
+    "## What each change bought (1M row)",
+    "",
+    "All rows: `.venv/bin/python bench/scale.py --sizes 10000 20000 40000 100000 1000000 "
+    "--exact-max 10000`; the 1M row again after the last change with `--sizes 1000000 "
+    "--exact-max 0`.",
+    "",
+    "| change | 1M total s | peak GiB |",
+    "|---|---|---|",
+    "| first complete run | 203.9 | 2.85 |",
+    "| solver split on CSR arrays; the unreachable-node fallback predicts only those nodes "
+    "(it had predicted all 900k unlabelled nodes, twice) | 148.8 | 2.67 |",
+    "| HNSW efConstruction 24 instead of 40 (tried, no gain, reverted) | - | - |",
+    "| FAISS on every core inside the one-thread BLAS limit: faiss-cpu's OpenBLAS shares "
+    "libgomp with FAISS, so the BLAS limit had put FAISS on one thread (HNSW build + search "
+    "89 s to 41 s); held-out folds solved to 1e-6 instead of 1e-8 (validate 13.9 s to 9.0 s); "
+    "GMRES instead of a sparse LU beyond 2,000 unknowns | 102.6 | 3.15 |",
+    "| graph weights straight to CSR and the candidate arrays freed before the solve "
+    "| 102.6 | 2.68 |",
+    "",
+    "HNSW settings on the same 1M points (`bench/results/neighbour_search.md`): M 16, "
+    "efConstruction 40, efSearch 49 builds and searches in 39 s at recall 0.990; M 12 / 32 / 40 "
+    "in 33 s at 0.980; M 8 in 31 s at 0.970. The default stays at M 16: 6 s is not worth a "
+    "point of recall.",
+]
 
 
 if __name__ == "__main__":

@@ -10,6 +10,7 @@ import pytest
 
 from rewardprop.data.io import parse_location, read_dataset, write_dataset
 from rewardprop.data.mask import mask_rewards, score_rewards
+from rewardprop.data.transitions import Transitions
 from rewardprop.errors import InputError
 
 
@@ -183,3 +184,47 @@ def test_task_id_travels_with_the_file_for_the_preset(tmp_path: Path) -> None:
     for name in ("a.npz", "a.h5"):
         write_dataset(tagged, tmp_path / name)
         assert _preset_hint(read_dataset(tmp_path / name)) == "dmc/walker-walk"
+
+
+def _is_mapped(arr: np.ndarray) -> bool:
+    base: object = arr
+    while base is not None:
+        if isinstance(base, np.memmap):
+            return True
+        base = getattr(base, "base", None)
+    return False
+
+
+def test_large_npz_members_are_memory_mapped_read_only(tmp_path: Path) -> None:
+    from rewardprop.data.io import MMAP_MIN_BYTES
+    from rewardprop.propagator import RewardPropagator
+
+    g = np.random.default_rng(0)
+    n = MMAP_MIN_BYTES // (8 * 8) + 100
+    obs = g.normal(size=(n, 8))
+    rewards = np.where(g.random(n) < 0.05, np.sin(obs[:, 0]), np.nan)
+    ends = np.zeros(n, dtype=bool)
+    ends[-1] = True
+    t = Transitions(obs, g.uniform(-1, 1, (n, 2)), rewards, ends, np.zeros(n, dtype=bool))
+    path = tmp_path / "big.npz"
+    write_dataset(t, path)
+    before = path.read_bytes()
+    back = read_dataset(path)
+    assert _is_mapped(back.observations) and not back.observations.flags.writeable
+    assert not _is_mapped(back.terminals)  # small members are read normally
+    np.testing.assert_array_equal(back.observations, obs)
+    model = RewardPropagator(k=8, validation_fraction=0.0, fit_rounds=1).fit(back)
+    write_dataset(model.transform(back), tmp_path / "out.npz")
+    assert path.read_bytes() == before
+    # a compressed NPZ (np.savez_compressed) is read into memory, same values
+    np.savez_compressed(
+        tmp_path / "c.npz",
+        observations=obs,
+        actions=np.asarray(t.actions),
+        rewards=rewards,
+        terminals=ends,
+        timeouts=np.zeros(n, dtype=bool),
+    )
+    comp = read_dataset(tmp_path / "c.npz")
+    assert not _is_mapped(comp.observations)
+    np.testing.assert_array_equal(comp.observations, obs)

@@ -183,7 +183,8 @@ def atomic_path(target: str | Path) -> contextlib.AbstractContextManager[Path]:
 
 
 def _read_npz(path: Path) -> Transitions:
-    return transitions_from_arrays(read_arrays_npz(path, "IN"))
+    # memory-mapped: a large file costs no memory until its columns are used
+    return transitions_from_arrays(read_arrays_npz(path, "IN", mmap=True))
 
 
 def _write_npz(arrays: Mapping[str, np.ndarray], path: Path) -> None:
@@ -527,10 +528,62 @@ def write_text(path: str | Path, text: str) -> None:
         tmp.write_text(text)
 
 
-def read_arrays_npz(path: str | Path, field: str = "path") -> dict[str, np.ndarray]:
-    """Read plain arrays from an NPZ file, with a clear error when it cannot be read."""
+#: members at least this large are memory-mapped when the NPZ stores them uncompressed
+MMAP_MIN_BYTES = 1 << 20
+
+
+def read_arrays_npz(
+    path: str | Path, field: str = "path", mmap: bool = False
+) -> dict[str, np.ndarray]:
+    """Read plain arrays from an NPZ file, with a clear error when it cannot be read.
+
+    With ``mmap``, every large member stored uncompressed (as rewardprop and ``np.savez``
+    write them) is a read-only ``np.memmap`` into the file: nothing is read until used, and
+    the pages stay reclaimable by the OS, so a dataset larger than memory can be opened and
+    only the columns the graph needs are ever loaded. Compressed members are read normally.
+    """
     try:
+        if mmap:
+            return _mmap_npz(Path(path))
         with np.load(path, allow_pickle=False) as data:
             return {k: data[k] for k in data.files}
     except (OSError, ValueError, zipfile.BadZipFile, EOFError) as exc:
         raise InputError(field, f"cannot read {path} as NPZ: {exc}", "give a valid .npz") from exc
+
+
+def _mmap_npz(path: Path) -> dict[str, np.ndarray]:
+    import struct
+
+    fmt = np.lib.format
+    out: dict[str, np.ndarray] = {}
+    with zipfile.ZipFile(path) as zf, path.open("rb") as fh:
+        for info in zf.infolist():
+            key = info.filename.removesuffix(".npy")
+            if info.compress_type != zipfile.ZIP_STORED or info.file_size < MMAP_MIN_BYTES:
+                with zf.open(info) as member:
+                    out[key] = fmt.read_array(member, allow_pickle=False)
+                continue
+            fh.seek(info.header_offset)
+            local = fh.read(30)  # the local file header: its name and extra field lengths
+            name_len, extra_len = struct.unpack("<HH", local[26:30])
+            fh.seek(info.header_offset + 30 + name_len + extra_len)
+            version = fmt.read_magic(fh)
+            if version == (1, 0):
+                shape, fortran, dtype = fmt.read_array_header_1_0(fh)
+            elif version == (2, 0):
+                shape, fortran, dtype = fmt.read_array_header_2_0(fh)
+            else:
+                with zf.open(info) as member:
+                    out[key] = fmt.read_array(member, allow_pickle=False)
+                continue
+            if dtype.hasobject:
+                raise ValueError(f"member {key!r} holds Python objects")
+            out[key] = np.memmap(
+                path,
+                dtype=dtype,
+                mode="r",
+                offset=fh.tell(),
+                shape=shape,
+                order="F" if fortran else "C",
+            )
+    return out
