@@ -74,6 +74,11 @@ OPTIONS: dict[str, dict[str, Any]] = {
     "mlp_f": {"f": "mlp"},
     "scale_search+k64": {"scale_search": True, "k": 64},
     "scale_search+episode_edges": {"scale_search": True, "episode_edges": True},
+    # with one factor per column every factor is 1-D and the p-norm of a 1-D difference is
+    # |x| for every p; the norm only matters for multi-column factors such as the presets
+    "preset_blocks_p1": {"factors": "preset", "norm": 1.0},
+    "preset_blocks_p1.5": {"factors": "preset", "norm": 1.5},
+    "preset_blocks_p2.5": {"factors": "preset", "norm": 2.5},
 }
 #: options too slow for every mask: run on the first seed only
 FIRST_SEED_ONLY = ("mlp_f",)
@@ -134,7 +139,8 @@ def jobs(kind: str, tasks: Iterable[str], ratios: Iterable[float], seeds: list[i
             elif kind == "options":
                 for name in OPTIONS:
                     if name not in FIRST_SEED_ONLY or seed == min(seeds):
-                        out.append(_job(task, "train", 0.1, seed, option=name))
+                        norm = float(OPTIONS[name].get("norm", 2.0))
+                        out.append(_job(task, "train", 0.1, seed, norm=norm, option=name))
     return out
 
 
@@ -197,11 +203,11 @@ def run_job(job: Job, transitions: int) -> tuple[Job, dict[str, Any], dict[str, 
     if job["method"] == "train":
         # one held-out fold: the estimate is kept as a diagnostic, five would triple the solves
         params = {
-            "norm": job["norm"],
             # the package default splits per column; methodN keeps that split scheme
             "factors": f"columns:{job['factorization']}",
             "validation_folds": 1,
             **OPTIONS[job["option"] or "default"],
+            "norm": job["norm"],
         }
     est = make_method(job["method"], random_state=seed, **params)
     if job["method"] != "train":
@@ -496,10 +502,10 @@ def summarise(tasks: list[str], args: argparse.Namespace) -> None:
         "factorisation",
     )
     # ---- options
+    ob: dict[tuple[str, str], list[float]] = defaultdict(list)
+    for r in opt_rows:
+        ob[(r["task"], r["option"])].append(r["mse"])
     if opt_rows:
-        ob: dict[tuple[str, str], list[float]] = defaultdict(list)
-        for r in opt_rows:
-            ob[(r["task"], r["option"])].append(r["mse"])
         names = [o for o in OPTIONS if any(k[1] == o for k in ob)]
         opt_table = []
         better: dict[str, int] = defaultdict(int)
@@ -537,7 +543,7 @@ def summarise(tasks: list[str], args: argparse.Namespace) -> None:
         ]
     # ---- claims
     lines += ["## The paper's claims on our data", ""]
-    lines += claims(tasks, by, ratios, var, diag)
+    lines += claims(tasks, by, ratios, var, diag, ob)
     # ---- scatter plots
     for t in tasks:
         preds = {}
@@ -573,6 +579,7 @@ def claims(
     ratios: list[float],
     var: dict[str, float],
     diag: list[dict[str, Any]],
+    opt: dict[tuple[str, str], list[float]],
 ) -> list[str]:
     out = []
     # 1. MSE falls with the label ratio
@@ -623,8 +630,22 @@ def claims(
             f"- **The norm matters little**: worst/best MSE over p in {list(NORMS)} is "
             f"{np.median(spreads):.2f}x (median over tasks, max {max(spreads):.2f}x); best p: "
             + ", ".join(f"{p:g} on {c}" for p, c in sorted(best_p.items()))
-            + ". Verdict: "
+            + ". With one factor per column every factor is one-dimensional and |x|^p^(1/p) "
+            "= |x| for every p, so only the candidate search differs (p != 2 re-ranks 2k "
+            "candidates). Verdict for per-column factors: "
             + ("confirmed (within 10 %)." if np.median(spreads) < 1.1 else "the norm does matter.")
+        )
+    block = defaultdict(dict)
+    for (t, o), v in opt.items():
+        if o == "preset_blocks" or o.startswith("preset_blocks_p"):
+            block[t][o] = float(np.mean(v))
+    bs = [max(m.values()) / min(m.values()) for m in block.values() if len(m) == 4]
+    if bs:
+        out.append(
+            f"- On the preset blocks (multi-column factors, where p does change rho), worst/best "
+            f"MSE over the four norms is {np.median(bs):.2f}x (median over {len(bs)} tasks, max "
+            f"{max(bs):.2f}x). Verdict: "
+            + ("confirmed (within 10 %)." if np.median(bs) < 1.1 else "the norm does matter.")
         )
     # 3. method1 beats the others
     fac_best: dict[str, int] = defaultdict(int)

@@ -29,9 +29,13 @@ SOLVERS = ("auto", "direct", "gmres", "bicgstab", "fixed_point", "torch_gmres")
 #: edges lighter than this do not count as a path to a label: a set of nodes that escapes to
 #: the labels only through lighter edges makes the solve as ill-conditioned as 1 / weight
 EDGE_EPS = 1e-6
-#: "auto" factorises directly up to this many unknowns, then uses GMRES: beyond it a k-NN
-#: graph in many dimensions fills the LU factors (54 s at 10k humanoid nodes, against 1 s)
-DIRECT_LIMIT = 2_000
+#: "auto" may factorise directly up to this many unknowns, and uses GMRES beyond
+DIRECT_LIMIT = 20_000
+#: below DIRECT_LIMIT "auto" first tries this many GMRES iterations: a k-NN graph in many
+#: dimensions fills the LU factors (54 s at 10k humanoid nodes, GMRES 0.4 s on cheetah), but
+#: an ill-conditioned graph (near one-hot weights) needs the exact factorisation, which is
+#: what it falls back to when GMRES has not reached the tolerance itself
+QUICK_GMRES_ITER = 300
 GMRES_RESTART = 50
 
 
@@ -279,7 +283,7 @@ def harmonic_solve(
     elif device.startswith("cuda"):
         order = ["torch_gmres"]
     else:
-        order = ["direct"] if m <= DIRECT_LIMIT else ["gmres"]
+        order = ["quick_gmres", "direct"] if m <= DIRECT_LIMIT else ["gmres"]
     for fallback_solver in ("gmres", "direct", "bicgstab"):
         if fallback_solver not in order:
             order.append(fallback_solver)
@@ -296,6 +300,8 @@ def harmonic_solve(
         if name == "direct":
             x = np.asarray(spla.spsolve(A.tocsc(), b), dtype=np.float64)
             it = 1
+        elif name == "quick_gmres":
+            x, it = _krylov("gmres", A, b, x_start, tol, QUICK_GMRES_ITER)
         elif name == "fixed_point":
             x, it = _fixed_point(W_ff, b, x_start, tol, maxiter)
         elif name == "torch_gmres":
@@ -303,6 +309,11 @@ def harmonic_solve(
         else:
             x, it = _krylov(name, A, b, x_start, tol, maxiter)
         res = float(np.linalg.norm(b - A @ x) / bnorm) if np.all(np.isfinite(x)) else np.inf
+        if name == "quick_gmres":
+            if res <= tol:
+                best = (res, x, "gmres", it)
+                break
+            continue  # expected on ill-conditioned graphs: the factorisation comes next
         if best is None or res < best[0]:
             best = (res, x, name, it)
         if res <= 100 * tol:
