@@ -72,8 +72,6 @@ OPTIONS: dict[str, dict[str, Any]] = {
     "k64": {"k": 64},
     "preset_blocks": {"factors": "preset"},
     "mlp_f": {"f": "mlp"},
-    "scale_search+k64": {"scale_search": True, "k": 64},
-    "scale_search+episode_edges": {"scale_search": True, "episode_edges": True},
     # with one factor per column every factor is 1-D and the p-norm of a 1-D difference is
     # |x| for every p; the norm only matters for multi-column factors such as the presets
     "preset_blocks_p1": {"factors": "preset", "norm": 1.0},
