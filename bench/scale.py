@@ -348,10 +348,14 @@ HISTORY = [
     "| HNSW efConstruction 24 instead of 40 (tried, no gain, reverted) | - | - |",
     "| FAISS on every core inside the one-thread BLAS limit: faiss-cpu's OpenBLAS shares "
     "libgomp with FAISS, so the BLAS limit had put FAISS on one thread (HNSW build + search "
-    "89 s to 41 s); held-out folds solved to 1e-6 instead of 1e-8 (validate 13.9 s to 9.0 s); "
-    "GMRES instead of a sparse LU beyond 2,000 unknowns | 102.6 | 3.15 |",
+    "89 s to 41 s); held-out folds solved to 1e-6 instead of 1e-8 (validate 13.9 s to 9.0 s) "
+    "| 102.6 | 3.15 |",
     "| graph weights straight to CSR and the candidate arrays freed before the solve "
     "| 102.6 | 2.68 |",
+    "",
+    "Below 20,000 unknowns `auto` now tries 300 GMRES iterations before the sparse LU (the "
+    "LU filled in on 10k dm_control graphs: 54 s on humanoid-run); the rows up to 100k were "
+    "measured with that solver choice.",
     "",
     "HNSW settings on the same 1M points (`bench/results/neighbour_search.md`): M 16, "
     "efConstruction 40, efSearch 49 builds and searches in 39 s at recall 0.990; M 12 / 32 / 40 "
