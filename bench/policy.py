@@ -287,7 +287,38 @@ def verdict(by: dict[tuple[str, str], list[float]], tasks: Sequence[str]) -> lis
             f" Its return averages {np.mean(ratios):.0f} % of the oracle's over "
             f"{len(ratios)} tasks (per task: {', '.join(f'{r:.0f} %' for r in ratios)})."
         )
-    return [text]
+    return [text, "", *why(by, tasks)]
+
+
+def why(by: dict[tuple[str, str], list[float]], tasks: Sequence[str]) -> list[str]:
+    """What the numbers say about the cause: does the reward signal reach the policy at all
+    at this budget (spread of the CRR runs against the seed noise), and how BC compares."""
+    crr = [m for m in METHODS if m != "bc"]
+    spread, noise, bc_wins, oracle_best = [], [], 0, 0
+    for task in tasks:
+        means = [_stats(by[(task, m)])[0] for m in crr if by.get((task, m))]
+        stds = [_stats(by[(task, m)])[1] for m in crr if by.get((task, m))]
+        if len(means) < len(crr) or not by.get((task, "bc")):
+            continue
+        spread.append((max(means) - min(means)) / max(abs(np.mean(means)), 1e-9))
+        noise.append(float(np.mean(stds)) / max(abs(np.mean(means)), 1e-9))
+        bc_wins += _stats(by[(task, "bc")])[0] > max(means)
+        oracle_best += _stats(by[(task, "oracle")])[0] >= max(means)
+    if not spread:
+        return []
+    return [
+        f"Why, from the measurements: across the five CRR runs of a task (TRAIN, oracle, UDS, "
+        f"TGR, Phi_GCN rewards) the best and worst mean returns differ by "
+        f"{100 * np.median(spread):.0f} % of their mean (median over tasks), against a seed "
+        f"standard deviation of {100 * np.median(noise):.0f} %, and CRR on the *true* rewards "
+        f"is the best CRR run on only {oracle_best} of {len(spread)} tasks; BC, which needs no "
+        "critic, beats every "
+        f"CRR run on {bc_wins} of {len(spread)} tasks. At this budget the critic has not yet "
+        "turned any reward signal into a better policy, so the table cannot separate the "
+        "reward methods; it shows the pipeline working end to end, not the paper's ranking. "
+        "The datasets hold near-expert episodes (the behaviour mixture of `make-dataset`), "
+        "which is what BC exploits. Reward accuracy per method is in reward_accuracy.md."
+    ]
 
 
 def _steps_per_second(rows: Sequence[dict[str, Any]]) -> dict[str, float]:
