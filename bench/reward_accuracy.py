@@ -81,6 +81,18 @@ OPTIONS: dict[str, dict[str, Any]] = {
 #: options too slow for every mask: run on the first seed only
 FIRST_SEED_ONLY = ("mlp_f",)
 
+#: how the committed results were made (the script is resumable, so they came in steps)
+RUN_NOTE = (
+    "The committed rows came in three steps: `--workers 2 --jobs grid ablation` (the grid; "
+    "stopped during the ablation), then, after two solver changes (GMRES before the sparse LU, "
+    "then only when it reaches the full tolerance), every ablation row again and the options "
+    "with `--workers 2 --jobs ablation options`, humanoid-run left out of the options (its "
+    "10k graph is ill-conditioned and each fit spends about a minute in the exact "
+    "factorisation; its ablation rows are partial), and `--markdown-only` for this file. "
+    "The solutions do not depend on the solver beyond its tolerance; the `seconds` of grid "
+    "rows on dm_control tasks include the slower sparse LU of the time."
+)
+
 COLS = (
     "task",
     "method",
@@ -361,6 +373,8 @@ def summarise(tasks: list[str], args: argparse.Namespace) -> None:
         + " ".join(sys.argv[1:]).replace("--markdown-only", "").strip()
         + "`",
         "",
+        RUN_NOTE,
+        "",
         f"Data: one dataset per task from `make-dataset`'s behaviour mixture, {args.transitions} "
         "transitions each (Meta-World: scripted experts with the noise mixture; dm_control: the "
         "SAC checkpoints). Each seed draws a different label mask and seeds the method. MSE on "
@@ -459,6 +473,7 @@ def summarise(tasks: list[str], args: argparse.Namespace) -> None:
         [f"{q:.0%}" for q in ratios],
         "TRAIN: MSE / Var(true reward), by task and label ratio",
         "label ratio",
+        log=True,
     )
     # ---- norms and factorisations
     norm_heat = np.full((len(tasks), len(NORMS)), np.nan)
@@ -490,6 +505,7 @@ def summarise(tasks: list[str], args: argparse.Namespace) -> None:
         [f"p={p:g}" for p in NORMS],
         "TRAIN at 10 %: MSE / Var(true reward), by task and norm",
         "norm",
+        log=True,
     )
     plot_heatmap(
         RESULTS / "reward_accuracy_factorisation_heatmap.png",
@@ -498,6 +514,7 @@ def summarise(tasks: list[str], args: argparse.Namespace) -> None:
         list(FACTORISATIONS),
         "TRAIN at 10 %: MSE / Var(true reward), by task and factorisation",
         "factorisation",
+        log=True,
     )
     # ---- options
     ob: dict[tuple[str, str], list[float]] = defaultdict(list)
@@ -563,9 +580,9 @@ def summarise(tasks: list[str], args: argparse.Namespace) -> None:
     lines += [
         "Plots: `reward_accuracy_ratio_heatmap.png`, `reward_accuracy_norm_heatmap.png`, "
         "`reward_accuracy_factorisation_heatmap.png`, `reward_accuracy_scatter_<task>.png` "
-        "(predicted against true on the hidden rewards, seed 0, 10 %). Heatmap colours and "
-        "values are MSE divided by the variance of the true rewards so tasks of different "
-        "reward scales share one scale; the tables give raw MSE.",
+        "(predicted against true on the hidden rewards, seed 0, 10 %). Heatmap colours (log "
+        "scale) and values are MSE divided by the variance of the true rewards so tasks of "
+        "different reward scales share one scale; the tables give raw MSE.",
         "",
     ]
     (RESULTS / "reward_accuracy.md").write_text("\n".join(lines) + "\n")

@@ -69,12 +69,18 @@ def plot_heatmap(
     title: str,
     xlabel: str,
     ylabel: str = "",
+    log: bool = False,
 ) -> Path:
-    """A labelled heatmap (e.g. MSE by task and label ratio)."""
+    """A labelled heatmap (e.g. MSE by task and label ratio); ``log`` colours on a log scale
+    (for errors spanning decades)."""
+    from matplotlib.colors import LogNorm
+
     plt = _pyplot()
     v = np.asarray(values, dtype=np.float64)
     fig, ax = plt.subplots(figsize=(1.1 * len(cols) + 3, 0.45 * len(rows) + 1.8))
-    im = ax.imshow(v, aspect="auto", cmap="viridis")
+    positive = v[np.isfinite(v) & (v > 0)]
+    norm = LogNorm(positive.min(), positive.max()) if log and positive.size else None
+    im = ax.imshow(v, aspect="auto", cmap="viridis", norm=norm)
     ax.set_xticks(range(len(cols)), labels=list(cols))
     ax.set_yticks(range(len(rows)), labels=list(rows))
     for i in range(v.shape[0]):
