@@ -524,6 +524,7 @@ def summarise(tasks: list[str], args: argparse.Namespace) -> None:
         names = [o for o in OPTIONS if any(k[1] == o for k in ob)]
         opt_table = []
         better: dict[str, int] = defaultdict(int)
+        worse: dict[str, int] = defaultdict(int)
         for t in tasks:
             orow: dict[str, Any] = {"task": _short(t)}
             base = ob.get((t, "default"))
@@ -531,8 +532,10 @@ def summarise(tasks: list[str], args: argparse.Namespace) -> None:
                 v = ob.get((t, o))
                 if v:
                     orow[o] = f"{np.mean(v):.4g}"
-                    if base and o != "default" and np.mean(v) < np.mean(base):
+                    if base and o != "default" and np.mean(v) < 0.98 * np.mean(base):
                         better[o] += 1
+                    if base and o != "default" and np.mean(v) > 1.02 * np.mean(base):
+                        worse[o] += 1
             opt_table.append(orow)
         lines += [
             "## Improvement options for TRAIN at 10 % (MSE, mean over masks)",
@@ -551,9 +554,12 @@ def summarise(tasks: list[str], args: argparse.Namespace) -> None:
             "",
             *markdown_table(opt_table, ["task", *names]),
             "",
-            "Tasks on which the option beats the default: "
-            + ", ".join(f"{o} {better.get(o, 0)}/{len(tasks)}" for o in names if o != "default")
-            + ".",
+            "Tasks on which the option beats the default by more than 2 % (and loses by more "
+            "than 2 %): "
+            + ", ".join(
+                f"{o} {better.get(o, 0)} ({worse.get(o, 0)})" for o in names if o != "default"
+            )
+            + f" of {len([t for t in tasks if ob.get((t, 'default'))])}.",
             "",
         ]
     # ---- claims
@@ -692,11 +698,24 @@ def claims(
         viol = [float(d["bound_violation"]) for d in diag]
         width = [float(d["given_max"]) - float(d["given_min"]) for d in diag]
         rel_v = max(v / w if w > 0 else 0.0 for v, w in zip(viol, width, strict=True))
+        rel_all = np.array([v / w if w > 0 else 0.0 for v, w in zip(viol, width, strict=True)])
+        n_big = int(np.sum(rel_all > 1e-6))
         out.append(
-            f"- **Inferred rewards stay within the range of the given ones**: largest excursion "
-            f"of the solver's output (before the final clip) over {len(diag)} TRAIN runs is "
-            f"{rel_v:.2e} of the given range. Verdict: confirmed (the maximum principle; the "
-            "excursion is the solver's tolerance)."
+            f"- **Inferred rewards stay within the range of the given ones**: the output always "
+            f"does (it is clipped to the given range). Before the clip, the solver's answer left "
+            f"the range by more than 1e-6 of it in {n_big} of {len(diag)} TRAIN runs, by at most "
+            f"{rel_v:.2e} of the range. "
+            + (
+                "Verdict: confirmed (the maximum principle; the excursions are the solver's "
+                "tolerance)."
+                if n_big == 0
+                else "Verdict: holds for the exact solution, not always for the computed one: "
+                "where the learned weights make rows nearly one-hot (edge weights down to "
+                "1e-263 on window-open), the sparse LU is accurate to a 1e-15 residual yet its "
+                "answer is rounding noise for a few nodes. An absorption check that sends such "
+                "nodes to the fallback was tried and made the one case measured worse (MSE "
+                "0.161 to 0.212), so it was not kept."
+            )
         )
         res = [float(d["residual"]) for d in diag]
         unreach = sum(int(d["n_unreachable"]) for d in diag)
