@@ -140,7 +140,12 @@ def main() -> None:
     ap.add_argument("--exact-max", type=int, default=20_000)
     ap.add_argument("--threads", type=int, default=1)
     ap.add_argument("--one", nargs=2, metavar=("Z", "MODE"), help=argparse.SUPPRESS)
+    ap.add_argument("--report-only", action="store_true", help="rewrite md/png from the CSV")
     args = ap.parse_args()
+    if args.report_only:
+        out = HERE / "results"
+        write_report(_read_rows(out / "scale.csv"), args, out)
+        return
     work = HERE / "data" / "scale_work"
     work.mkdir(parents=True, exist_ok=True)
     if args.one:
@@ -258,9 +263,14 @@ def write_report(rows: list[dict[str, Any]], args: argparse.Namespace, out: Path
     lines = [
         "# Scale: cost against Z",
         "",
-        f"Last command: `.venv/bin/python bench/scale.py --sizes "
-        f"{' '.join(map(str, args.sizes))} --exact-max {args.exact_max} --threads "
-        f"{args.threads}` (rows of other sizes are kept from earlier runs).",
+        (
+            "Report rewritten from scale.csv (`--report-only`); the commands that made the rows "
+            "are under 'What each change bought'."
+            if args.report_only
+            else f"Last command: `.venv/bin/python bench/scale.py --sizes "
+            f"{' '.join(map(str, args.sizes))} --exact-max {args.exact_max} --threads "
+            f"{args.threads}` (rows of other sizes are kept from earlier runs)."
+        ),
         "",
         f"Machine: {machine_facts(args.threads)}. Data: Meta-World drawer-open-v3 "
         "(scripted-expert mixture), 39 + 4 columns, 10 % labels; one process per row.",
@@ -352,6 +362,9 @@ HISTORY = [
     "| 102.6 | 3.15 |",
     "| graph weights straight to CSR and the candidate arrays freed before the solve "
     "| 102.6 | 2.68 |",
+    "| NPZ input memory-mapped (load 1.1 s to 0.25 s) | 99.5 | 2.68 |",
+    "| the same code again for this table (a short test ran beside it: solve 28 s, not 18) "
+    "| 111.6 | 2.68 |",
     "",
     "Below 20,000 unknowns `auto` now tries 300 GMRES iterations before the sparse LU (the "
     "LU filled in on 10k dm_control graphs: 54 s on humanoid-run); the rows up to 100k were "
