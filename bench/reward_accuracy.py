@@ -448,18 +448,9 @@ def summarise(tasks: list[str], args: argparse.Namespace) -> None:
         "",
     ]
     # ---- TRAIN by ratio
-    heat = np.full((len(tasks), len(ratios)), np.nan)
-    rel = np.full_like(heat, np.nan)
-    ratio_rows = []
-    for i, t in enumerate(tasks):
-        rr: dict[str, Any] = {"task": _short(t)}
-        for j, q in enumerate(ratios):
-            v = by.get((t, "train", q, 2.0, "method1"))
-            if v:
-                heat[i, j] = np.mean(v)
-                rel[i, j] = heat[i, j] / var[t]
-                rr[f"{q:.0%}"] = f"{np.mean(v):.4g}"
-        ratio_rows.append(rr)
+    rel, ratio_rows = _train_grid(
+        tasks, by, var, [(f"{q:.0%}", (q, 2.0, "method1")) for q in ratios]
+    )
     lines += [
         "## TRAIN by label ratio (MSE)",
         "",
@@ -476,22 +467,13 @@ def summarise(tasks: list[str], args: argparse.Namespace) -> None:
         log=True,
     )
     # ---- norms and factorisations
-    norm_heat = np.full((len(tasks), len(NORMS)), np.nan)
-    fac_heat = np.full((len(tasks), len(FACTORISATIONS)), np.nan)
-    abl_rows = []
-    for i, t in enumerate(tasks):
-        ar: dict[str, Any] = {"task": _short(t)}
-        for j, p in enumerate(NORMS):
-            v = by.get((t, "train", 0.1, p, "method1"))
-            if v:
-                norm_heat[i, j] = np.mean(v) / var[t]
-                ar[f"p={p:g}"] = f"{np.mean(v):.4g}"
-        for j, fac in enumerate(FACTORISATIONS):
-            v = by.get((t, "train", 0.1, 2.0, fac))
-            if v:
-                fac_heat[i, j] = np.mean(v) / var[t]
-                ar[fac] = f"{np.mean(v):.4g}"
-        abl_rows.append(ar)
+    norm_heat, norm_rows = _train_grid(
+        tasks, by, var, [(f"p={p:g}", (0.1, p, "method1")) for p in NORMS]
+    )
+    fac_heat, fac_rows = _train_grid(
+        tasks, by, var, [(fac, (0.1, 2.0, fac)) for fac in FACTORISATIONS]
+    )
+    abl_rows = [{**a, **b} for a, b in zip(norm_rows, fac_rows, strict=True)]
     lines += [
         "## TRAIN at 10 % by norm and by factorisation (MSE)",
         "",
@@ -592,6 +574,27 @@ def summarise(tasks: list[str], args: argparse.Namespace) -> None:
         "",
     ]
     (RESULTS / "reward_accuracy.md").write_text("\n".join(lines) + "\n")
+
+
+def _train_grid(
+    tasks: list[str],
+    by: dict[tuple[Any, ...], list[float]],
+    var: dict[str, float],
+    columns: list[tuple[str, tuple[float, float, str]]],
+) -> tuple[np.ndarray, list[dict[str, Any]]]:
+    """TRAIN's mean MSE per task and column (label, (ratio, norm, factorisation)): the
+    MSE / Var(r) matrix for a heatmap and one table row of raw MSE per task."""
+    heat = np.full((len(tasks), len(columns)), np.nan)
+    rows = []
+    for i, t in enumerate(tasks):
+        row: dict[str, Any] = {"task": _short(t)}
+        for j, (label, (q, p, fac)) in enumerate(columns):
+            v = by.get((t, "train", q, p, fac))
+            if v:
+                heat[i, j] = np.mean(v) / var[t]
+                row[label] = f"{np.mean(v):.4g}"
+        rows.append(row)
+    return heat, rows
 
 
 def claims(

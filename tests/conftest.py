@@ -21,6 +21,17 @@ def tiny() -> tuple[Transitions, np.ndarray]:
     return smooth_dataset()
 
 
+@pytest.fixture
+def dataset(tmp_path: Path) -> Path:
+    """A 300-transition NPZ with every reward given (for mask / infer / sweep)."""
+    from rewardprop.data.io import write_dataset
+
+    t, _ = smooth_dataset(n=300, label_ratio=1.0, seed=3)
+    path = tmp_path / "full.npz"
+    write_dataset(t, path)
+    return path
+
+
 @pytest.fixture(autouse=True)
 def _isolated_minari(
     tmp_path_factory: pytest.TempPathFactory, monkeypatch: pytest.MonkeyPatch

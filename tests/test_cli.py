@@ -22,14 +22,6 @@ def run(*args: str) -> tuple[int, str]:
     return result.exit_code, result.output
 
 
-@pytest.fixture
-def dataset(tmp_path: Path) -> Path:
-    t, _ = smooth_dataset(n=300, label_ratio=1.0, seed=3)
-    path = tmp_path / "full.npz"
-    write_dataset(t, path)
-    return path
-
-
 def test_mask_infer_score_round_trip(tmp_path: Path, dataset: Path) -> None:
     masked, truth, out, rep = (tmp_path / n for n in ("m.npz", "t.npz", "o.h5", "r.json"))
     code, text = run("mask", dataset, masked, "--ratio", "0.2", "--truth", truth, "--seed", "1")

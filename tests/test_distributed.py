@@ -10,9 +10,8 @@ import numpy as np
 import pytest
 from typer.testing import CliRunner
 
-from helpers import smooth_dataset
 from rewardprop.cli import app
-from rewardprop.data.io import read_dataset, write_dataset
+from rewardprop.data.io import read_dataset
 from rewardprop.distributed import mask_runs, run_all, run_one
 from rewardprop.errors import InputError
 
@@ -24,14 +23,6 @@ def local_ray() -> object:
     ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False, configure_logging=False)
     yield ray
     ray.shutdown()
-
-
-@pytest.fixture
-def dataset(tmp_path: Path) -> Path:
-    t, _ = smooth_dataset(n=300, label_ratio=1.0, seed=3)
-    path = tmp_path / "full.npz"
-    write_dataset(t, path)
-    return path
 
 
 def test_ray_runs_equal_serial_runs(local_ray: object, tmp_path: Path, dataset: Path) -> None:

@@ -624,7 +624,7 @@ class RewardPropagator:
                 res = self._solve(_edge_weights(e * c, nb), mask, rewards, fb, tol=SCALE_SEARCH_TOL)
             mse = float(np.mean((res.values[val_idx] - rewards[val_idx]) ** 2))
             history.append({"scale": c, "val_mse": mse, "n_unreachable": res.n_unreachable})
-            # a candidate must beat the current best by 1 % (noise) to move away from c = 1
+            # once c = 1 (the fit's own scale) leads, a larger c must beat it by 1 % (noise)
             if mse < best_mse * (0.99 if best == 1.0 and np.isfinite(best_mse) else 1.0):
                 best, best_mse = c, mse
         self.diagnostics_["scale_search"] = history
