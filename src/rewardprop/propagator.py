@@ -490,7 +490,9 @@ class RewardPropagator:
             return self._fallback(X, rewards, mask, nodes, layout, p, energy, theta, device, seed)
 
         scale = 1.0
+        searched = False  # whether fold 0 chose the scale (it then leaves the estimate)
         if self.scale_search and n_val and not isinstance(parts, np.ndarray):
+            searched = True
             with self._stage("scale search"):
                 scale = self._search_scale(
                     parts, lab, val_idx, rewards, X, layout, p, energy, theta, device, seed
@@ -517,7 +519,7 @@ class RewardPropagator:
             folds = [val_idx] + [
                 np.sort(rest[i * n_val : (i + 1) * n_val]) for i in range(n_folds - 1)
             ]
-            if scale_searched := (self.scale_search and "scale" in self.diagnostics_):
+            if searched:
                 # fold 0 chose the scale: estimate on the other folds when there are any
                 folds = folds[1:] or folds
             preds, truths = [], []
@@ -536,7 +538,7 @@ class RewardPropagator:
                 "pearson": pearson(pred, truth),
                 "n": int(pred.size),
                 "folds": len(folds),
-                "scale_fold_reused": bool(scale_searched and len(folds) == 1 and n_folds == 1),
+                "scale_fold_reused": bool(searched and len(folds) == 1 and n_folds == 1),
                 "pred": pred,
                 "truth": truth,
             }
