@@ -23,7 +23,7 @@ import numpy.typing as npt
 from rewardprop.errors import InputError
 
 if TYPE_CHECKING:
-    from rewardprop.envs.registry import TaskSpec
+    from rewardprop.envs.spec import TaskSpec
     from rewardprop.envs.wrappers import SimEnv
 
 FloatArray = npt.NDArray[np.float64]
@@ -208,11 +208,60 @@ def metaworld_mixture(
 
 
 def default_checkpoint_dir() -> Path:
-    """``$REWARDPROP_CHECKPOINTS`` or the repository's ``bench/checkpoints``."""
+    """The folder of SAC checkpoints used when no ``checkpoint_dir`` is given.
+
+    ``$REWARDPROP_CHECKPOINTS`` when it is set (it must name a folder), else the committed
+    checkpoints of the source checkout this package is imported from
+    (:func:`committed_checkpoint_dir`). An installed package carries no checkpoints: then this
+    raises :class:`InputError` naming the variable.
+    """
     env = os.environ.get(CHECKPOINT_ENV)
     if env:
-        return Path(env)
-    return Path(__file__).resolve().parents[3] / "bench" / "checkpoints"
+        folder = Path(env).expanduser()
+        if not folder.is_dir():
+            raise InputError(
+                "checkpoint_dir",
+                f"${CHECKPOINT_ENV} is {env!r}, which is not a folder",
+                f"point ${CHECKPOINT_ENV} at a folder holding <domain>-<task>/stage<N>.pt",
+            )
+        return folder
+    committed = committed_checkpoint_dir()
+    if committed is None:
+        raise InputError(
+            "checkpoint_dir",
+            "no checkpoint folder was given and this installed rewardprop carries none (the "
+            "committed ones are in bench/checkpoints of a source checkout)",
+            f"set ${CHECKPOINT_ENV} to a folder holding <domain>-<task>/stage<N>.pt (e.g. a "
+            "checkout's bench/checkpoints), or pass checkpoint_dir to make_dataset",
+        )
+    return committed
+
+
+def checkpoint_folder(checkpoint_dir: str | Path | None) -> Path:
+    """The folder given, or :func:`default_checkpoint_dir` when none is."""
+    return Path(checkpoint_dir) if checkpoint_dir is not None else default_checkpoint_dir()
+
+
+#: Where the committed checkpoints sit, relative to the root of a source checkout.
+COMMITTED_CHECKPOINTS = Path("bench") / "checkpoints"
+
+
+def committed_checkpoint_dir() -> Path | None:
+    """The committed ``bench/checkpoints`` when the package is imported from a source checkout.
+
+    A checkout has the src layout: the ``rewardprop`` package sits in ``<root>/src`` beside
+    ``<root>/pyproject.toml``. An installed (non-editable) package sits in site-packages
+    instead, has no such root, and gets None: no guess at a folder of the file system.
+    """
+    package = Path(__file__).resolve().parent.parent
+    src = package.parent
+    root = src.parent
+    if package.name != "rewardprop" or src.name != "src":
+        return None
+    folder = root / COMMITTED_CHECKPOINTS
+    if not (root / "pyproject.toml").is_file() or not folder.is_dir():
+        return None
+    return folder
 
 
 def _stage_number(path: Path) -> int:
@@ -222,7 +271,7 @@ def _stage_number(path: Path) -> int:
 
 def stage_paths(slug: str, checkpoint_dir: str | Path | None = None) -> list[Path]:
     """The ``stage<N>.pt`` checkpoints of a dm_control task, in stage order."""
-    folder = Path(checkpoint_dir) if checkpoint_dir is not None else default_checkpoint_dir()
+    folder = checkpoint_folder(checkpoint_dir)
     paths = [p for p in (folder / slug).glob("stage*.pt") if _stage_number(p) >= 0]
     return sorted(paths, key=_stage_number)
 
@@ -306,7 +355,7 @@ class DMCStages(Behaviour):
         stage_weights: Sequence[float] | None = None,
     ) -> None:
         super().__init__(env, noise)
-        folder = Path(checkpoint_dir) if checkpoint_dir is not None else default_checkpoint_dir()
+        folder = checkpoint_folder(checkpoint_dir)
         paths = stage_paths(spec.slug, folder)
         if not paths:
             raise _missing_checkpoints(spec.slug, folder)
@@ -356,7 +405,7 @@ class DMCStages(Behaviour):
 
 def dmc_mixture(slug: str, checkpoint_dir: str | Path | None = None) -> dict[str, Any]:
     """Description of the dm_control behaviour mixture, read from ``stages.json`` if present."""
-    folder = Path(checkpoint_dir) if checkpoint_dir is not None else default_checkpoint_dir()
+    folder = checkpoint_folder(checkpoint_dir)
     paths = stage_paths(slug, folder)
     meta: dict[str, Any] = {}
     sidecar = folder / slug / "stages.json"

@@ -66,7 +66,9 @@ def make_dataset(
         ``extras["pixels"]`` (uint8, ``(Z, 9, pixels, pixels)``, channels frame-major)
     progress : called with the number of finished episodes after each episode
     max_steps : cap on the episode length (for tests and quick looks)
-    checkpoint_dir : folder of dm_control SAC checkpoints (default ``bench/checkpoints``)
+    checkpoint_dir : folder of dm_control SAC checkpoints (default
+        :func:`~rewardprop.envs.behaviour.default_checkpoint_dir`: ``$REWARDPROP_CHECKPOINTS``,
+        else a source checkout's committed ``bench/checkpoints``)
     noise : the behaviour's per-episode noise mixture (default ``METAWORLD_NOISE`` or
         ``DMC_NOISE``)
 

@@ -8,15 +8,23 @@ optional extras and are imported only when an environment is built.
 from __future__ import annotations
 
 import difflib
-from dataclasses import dataclass
-from typing import TYPE_CHECKING, Literal
 
+from rewardprop.envs.spec import Suite, TaskSpec
+from rewardprop.envs.wrappers import DMCEnv, MetaWorldEnv, SimEnv
 from rewardprop.errors import InputError
 
-if TYPE_CHECKING:
-    from rewardprop.envs.wrappers import SimEnv
-
-Suite = Literal["metaworld", "dmc"]
+__all__ = [
+    "DMC_BENCHMARK_TASKS",
+    "DMC_TASKS",
+    "METAWORLD_BENCHMARK_TASKS",
+    "METAWORLD_TASKS",
+    "Suite",
+    "TaskSpec",
+    "list_tasks",
+    "make_env",
+    "parse_task_id",
+    "preset_for",
+]
 
 #: The 50 Meta-World v3 task names, in ``metaworld.env_dict.ALL_V3_ENVIRONMENTS`` order
 #: (a test checks this against the installed package).
@@ -150,34 +158,6 @@ _ALL_IDS: tuple[str, ...] = tuple(f"metaworld/{n}" for n in METAWORLD_TASKS) + t
 )
 
 
-@dataclass(frozen=True)
-class TaskSpec:
-    """A parsed task id.
-
-    Attributes
-    ----------
-    task_id : the full namespaced id, e.g. ``dmc/cheetah-run``
-    suite : ``metaworld`` or ``dmc``
-    name : the Meta-World name (``drawer-open-v3``) or the dm_control domain (``cheetah``)
-    task : the dm_control task (``run``); empty for Meta-World
-    """
-
-    task_id: str
-    suite: Suite
-    name: str
-    task: str = ""
-
-    @property
-    def domain(self) -> str:
-        """The dm_control domain (or the Meta-World name)."""
-        return self.name
-
-    @property
-    def slug(self) -> str:
-        """The id without its namespace, e.g. ``cheetah-run`` (used for checkpoint folders)."""
-        return self.task_id.split("/", 1)[1]
-
-
 def list_tasks(suite: Suite | None = None) -> list[str]:
     """Every known task id, optionally of one suite only (``metaworld`` or ``dmc``)."""
     if suite is None:
@@ -263,8 +243,6 @@ def make_env(
         raise InputError("max_steps", f"is {max_steps}", "give a positive episode length")
     if render_size is not None and int(render_size) < 8:
         raise InputError("pixels", f"size {render_size} is too small", "use at least 8 pixels")
-    from rewardprop.envs import wrappers
-
     if spec.suite == "metaworld":
-        return wrappers.MetaWorldEnv(spec, seed, max_steps, render_size)
-    return wrappers.DMCEnv(spec, seed, max_steps, render_size)
+        return MetaWorldEnv(spec, seed, max_steps, render_size)
+    return DMCEnv(spec, seed, max_steps, render_size)

@@ -8,16 +8,14 @@ from __future__ import annotations
 
 import abc
 import warnings
-from typing import TYPE_CHECKING, Any
+from typing import Any
 
 import numpy as np
 import numpy.typing as npt
 
+from rewardprop.envs.spec import TaskSpec
 from rewardprop.errors import InputError
 from rewardprop.seeding import make_rng
-
-if TYPE_CHECKING:
-    from rewardprop.envs.registry import TaskSpec
 
 FloatArray = npt.NDArray[np.float64]
 UInt8Array = npt.NDArray[np.uint8]
