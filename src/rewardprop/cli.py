@@ -3,16 +3,16 @@
 from __future__ import annotations
 
 import json
-import sys
 import time
 import warnings
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 from pathlib import Path
-from typing import Annotated, Any
+from typing import Annotated, Any, NoReturn
 
 import typer
 from rich.console import Console
+from rich.markup import escape
 from rich.progress import BarColumn, Progress, SpinnerColumn, TextColumn, TimeElapsedColumn
 from rich.table import Table
 
@@ -89,42 +89,80 @@ def _user_warnings() -> Iterator[None]:
                 if text in seen or issubclass(w.category, DeprecationWarning):
                     continue
                 seen.add(text)
-                console.print(f"[yellow]warning[/]: {text}")
+                console.print(f"[yellow]warning[/]: {escape(text)}")
 
 
-def _fail(exc: Exception) -> None:
-    console.print(f"[bold red]error[/]: {exc}")
+def _fail(exc: Exception) -> NoReturn:
+    # escaped: a message may hold brackets ("[start, stop]") that rich would read as markup
+    console.print(f"[bold red]error[/]: {escape(str(exc))}")
     raise typer.Exit(code=2)
 
 
+#: the output paths of the running command by field, to name the field of an OS error
+_OUTPUTS: dict[str, Path] = {}
+
+
+def _os_field(exc: OSError) -> str:
+    name = str(exc.filename or "")
+    for field, path in _OUTPUTS.items():
+        if path.name and path.name in name:
+            return field
+    return "path"
+
+
 def _command(fn: Callable[..., None]) -> Callable[..., None]:
-    """Register a subcommand whose warnings print as lines (see `_user_warnings`)."""
+    """Register a subcommand: threads set from ``--threads``, warnings as one line each (see
+    `_user_warnings`), every output staged and renamed only when the whole command succeeded,
+    and every failure a user can cause one line and exit code 2 (130 when interrupted), with
+    no output of the run left behind."""
     import functools
+
+    from rewardprop.data.atomic import os_error, staged_outputs
 
     @functools.wraps(fn)
     def wrapper(*args: Any, **kwargs: Any) -> None:
-        with _user_warnings():
-            fn(*args, **kwargs)
+        _OUTPUTS.clear()
+        try:
+            with _user_warnings():
+                if "threads" in kwargs:
+                    from rewardprop.threads import set_threads
+
+                    set_threads(kwargs["threads"])
+                with staged_outputs():
+                    fn(*args, **kwargs)
+        except InputError as exc:
+            _fail(exc)
+        except OSError as exc:
+            _fail(os_error(exc, _os_field(exc)))
+        except KeyboardInterrupt:
+            console.print("[bold red]interrupted[/]: no output of this run was written")
+            raise typer.Exit(code=130) from None
 
     return wrapper
 
 
-def _in_out(source: str, target: str) -> tuple[Any, Any]:
-    """Parse IN and OUT; OUT may not be IN, which is never modified."""
+def _check_paths(inputs: dict[str, Any], outputs: dict[str, Any]) -> None:
+    """Before any work: every output differs from every input and from the other outputs
+    (whatever the spelling), and can be written."""
+    from rewardprop.data.atomic import check_writable
+    from rewardprop.data.io import Location, check_distinct
+
+    outs = {k: v for k, v in outputs.items() if v is not None}
+    check_distinct({k: v for k, v in inputs.items() if v is not None}, outs)
+    for field, where in outs.items():
+        is_dir = isinstance(where, Location) and where.format == "minari"
+        path = where.resolved() if isinstance(where, Location) else Path(where)
+        check_writable(path, field, is_dir=is_dir)
+        _OUTPUTS[field] = path
+
+
+def _in_out(source: str, target: str, **outputs: Path | None) -> tuple[Any, Any]:
+    """Parse IN and OUT and check every output path (OUT and ``outputs``, by field name)."""
     from rewardprop.data.io import parse_location
 
     src, dst = parse_location(source, "IN"), parse_location(target, "OUT")
-    if src == dst or (
-        src.path is not None and dst.path is not None and src.path.resolve() == dst.path.resolve()
-    ):
-        raise InputError("OUT", "is the input", "write to another file: IN is never modified")
+    _check_paths({"IN": src}, {"OUT": dst, **outputs})
     return src, dst
-
-
-def _setup(threads: int | None) -> None:
-    from rewardprop.threads import set_threads
-
-    set_threads(threads)
 
 
 ThreadsOpt = Annotated[
@@ -182,48 +220,43 @@ def infer(
     threads: ThreadsOpt = None,
 ) -> None:
     """Infer every missing reward of IN and write the filled dataset to OUT."""
-    _setup(threads)
     from rewardprop.baselines import make_method
     from rewardprop.data.io import read_dataset, write_dataset
     from rewardprop.propagator import RewardPropagator
 
-    try:
-        src_loc, dst_loc = _in_out(source, target)
-        started = time.perf_counter()
-        with _progress(len(INFER_STAGES), "read") as stage:
-            t0 = time.perf_counter()
-            data = read_dataset(src_loc)
-            read_s = time.perf_counter() - t0
-            model: Any
-            if method == "train":
-                model = RewardPropagator(
-                    factors=factors,
-                    k=k,
-                    norm=norm,
-                    f=f,
-                    solver=solver,
-                    exact=exact,
-                    slice_size=slice_size,
-                    validation_fraction=validation,
-                    neighbours=neighbours,
-                    next_observations=next_obs,
-                    episode_edges=episode_edges,
-                    scale_search=scale_search,
-                    random_state=seed,
-                    device=device,
-                    progress=stage,
-                )
-            else:
-                model = make_method(method, random_state=seed)
-                model.validation_fraction = validation
-                stage(f"fit {method}")
-            model.fit(data if observations is None else data.with_observations_from(observations))
-            stage("write")
-            t0 = time.perf_counter()
-            write_dataset(model.transform(data), dst_loc)
-            write_s = time.perf_counter() - t0
-    except InputError as exc:
-        _fail(exc)
+    src_loc, dst_loc = _in_out(source, target, report=report)
+    started = time.perf_counter()
+    with _progress(len(INFER_STAGES), "read") as stage:
+        t0 = time.perf_counter()
+        data = read_dataset(src_loc)
+        read_s = time.perf_counter() - t0
+        model: Any
+        if method == "train":
+            model = RewardPropagator(
+                factors=factors,
+                k=k,
+                norm=norm,
+                f=f,
+                solver=solver,
+                exact=exact,
+                slice_size=slice_size,
+                validation_fraction=validation,
+                neighbours=neighbours,
+                next_observations=next_obs,
+                episode_edges=episode_edges,
+                scale_search=scale_search,
+                random_state=seed,
+                device=device,
+                progress=stage,
+            )
+        else:
+            model = make_method(method, random_state=seed, validation_fraction=validation)
+            stage(f"fit {method}")
+        model.fit(data if observations is None else data.with_observations_from(observations))
+        stage("write")
+        t0 = time.perf_counter()
+        write_dataset(model.transform(data), dst_loc)
+        write_s = time.perf_counter() - t0
     total = time.perf_counter() - started
     rep = _report(model, data, source, target, read_s, write_s, total)
     _print_report(rep)
@@ -329,16 +362,13 @@ def mask(
     from rewardprop.data.io import read_dataset, write_arrays_npz, write_dataset
     from rewardprop.data.mask import mask_rewards
 
-    try:
-        src_loc, dst_loc = _in_out(source, target)
-        if truth.suffix != ".npz":
-            raise InputError("truth", f"{truth} is not .npz", "name the truth file *.npz")
-        data = read_dataset(src_loc)
-        masked, arrays = mask_rewards(data, ratio, seed)
-        write_dataset(masked, dst_loc)
-        write_arrays_npz(arrays, truth)
-    except InputError as exc:
-        _fail(exc)
+    if truth.suffix != ".npz":
+        raise InputError("truth", f"{truth} is not .npz", "name the truth file *.npz")
+    src_loc, dst_loc = _in_out(source, target, truth=truth)
+    data = read_dataset(src_loc)
+    masked, arrays = mask_rewards(data, ratio, seed)
+    write_dataset(masked, dst_loc)
+    write_arrays_npz(arrays, truth)
     out.print(
         f"kept {int(arrays['labelled'].sum()):,} of {len(data):,} rewards "
         f"({ratio:.1%} of the given ones), hid {int(arrays['hidden'].sum()):,}; truth in {truth}"
@@ -358,12 +388,9 @@ def score(
     from rewardprop.data.io import read_arrays_npz, read_dataset
     from rewardprop.data.mask import score_rewards
 
-    try:
-        data = read_dataset(inferred)
-        predicted = np.asarray(data.rewards, dtype=np.float64)
-        result = score_rewards(predicted, read_arrays_npz(truth, "TRUTH"))
-    except InputError as exc:
-        _fail(exc)
+    data = read_dataset(inferred)
+    predicted = np.asarray(data.rewards, dtype=np.float64)
+    result = score_rewards(predicted, read_arrays_npz(truth, "TRUTH"))
     if json_out:
         out.print_json(json.dumps(result))
     else:
@@ -385,31 +412,30 @@ def make_dataset_cmd(
     threads: ThreadsOpt = None,
 ) -> None:
     """Generate a benchmark dataset from a real simulator, with every true reward kept."""
-    _setup(threads)
     from dataclasses import replace
 
     from rewardprop.data.io import parse_location, write_dataset
     from rewardprop.envs import behaviour_mixture, make_dataset, write_card
+    from rewardprop.envs.generate import card_path
 
-    try:
-        loc = parse_location(target, "OUT")
-        started = time.perf_counter()
-        with _progress(episodes, f"rolling out {task}") as _stage:
-            bar_state = {"done": 0}
+    loc = parse_location(target, "OUT")
+    card_file = card_path(loc.path) if loc.path is not None else None
+    _check_paths({}, {"OUT": loc, "card": card_file})
+    started = time.perf_counter()
+    with _progress(episodes, f"rolling out {task}") as _stage:
+        bar_state = {"done": 0}
 
-            def on_episode(done: int) -> None:
-                bar_state["done"] = done
-                _stage(f"episode {done}/{episodes}")
+        def on_episode(done: int) -> None:
+            bar_state["done"] = done
+            _stage(f"episode {done}/{episodes}")
 
-            data = make_dataset(task, episodes, seed, pixels, on_episode, max_steps=max_steps)
-        data = replace(data, metadata={**data.metadata, "task": task})
-        write_dataset(data, loc)
-        seconds = time.perf_counter() - started
-        card = None
-        if loc.path is not None:
-            card = write_card(loc.path, data, task, seed, behaviour_mixture(task), seconds)
-    except InputError as exc:
-        _fail(exc)
+        data = make_dataset(task, episodes, seed, pixels, on_episode, max_steps=max_steps)
+    data = replace(data, metadata={**data.metadata, "task": task})
+    write_dataset(data, loc)
+    seconds = time.perf_counter() - started
+    card = None
+    if loc.path is not None:
+        card = write_card(loc.path, data, task, seed, behaviour_mixture(task), seconds)
     out.print(
         f"wrote {len(data):,} transitions of {task} to {loc} in {seconds:.1f} s"
         + (f"; card {card}" if card else "")
@@ -428,15 +454,9 @@ def demo(
     threads: ThreadsOpt = None,
 ) -> None:
     """The embedded default: Meta-World drawer-open, 90 % of rewards hidden, TRAIN vs k-NN."""
-    _setup(threads)
     from rewardprop.demo import run_demo
 
-    try:
-        run_demo(
-            out_dir, episodes=episodes, ratio=ratio, seed=seed, console=out, progress=_progress
-        )
-    except InputError as exc:
-        _fail(exc)
+    run_demo(out_dir, episodes=episodes, ratio=ratio, seed=seed, console=out, progress=_progress)
 
 
 @app.command()
@@ -462,21 +482,22 @@ def sweep(
     import csv
     import io
 
-    from rewardprop.data.io import write_text
+    from rewardprop.data.io import parse_location, write_text
     from rewardprop.distributed import mask_runs, run_all
 
-    try:
-        runs = mask_runs(sources, out_dir, ratio, list(range(seeds)), method)
-        with _step_progress(len(runs), "runs") as step:
-            done: list[dict[str, Any]] = []
+    runs = mask_runs(sources, out_dir, ratio, list(range(seeds)), method)
+    _check_paths(
+        {f"DATA {i + 1}": parse_location(s, "DATA") for i, s in enumerate(sources)},
+        {**{f"run {r.target}": Path(r.target) for r in runs}, "sweep.csv": out_dir / "sweep.csv"},
+    )
+    with _step_progress(len(runs), "runs") as step:
+        done: list[dict[str, Any]] = []
 
-            def tick(row: dict[str, Any]) -> None:
-                done.append(row)
-                step(len(done), f"{Path(row['source']).stem} {row['method']} r={row['ratio']:g}")
+        def tick(row: dict[str, Any]) -> None:
+            done.append(row)
+            step(len(done), f"{Path(row['source']).stem} {row['method']} r={row['ratio']:g}")
 
-            rows = run_all(runs, address=address, num_cpus=cpus, progress=tick)
-    except InputError as exc:
-        _fail(exc)
+        rows = run_all(runs, address=address, num_cpus=cpus, progress=tick)
     cols = [
         "source",
         "method",
@@ -546,35 +567,33 @@ def train_policy_cmd(
     threads: ThreadsOpt = None,
 ) -> None:
     """Train an offline policy with d3rlpy on DATA and save it, its config and curve to OUT."""
-    _setup(threads)
     from rewardprop.data.io import parse_location, read_dataset
-    from rewardprop.rl.training import ALGOS, save_run, train_policy
+    from rewardprop.rl.training import ALGOS, RUN_FILES, save_run, train_policy
 
-    try:
-        if algo not in ALGOS:
-            raise InputError("algo", f"unknown algorithm {algo!r}", f"use one of {ALGOS}")
-        if out_dir.exists() and not out_dir.is_dir():
-            raise InputError("OUT", f"{out_dir} is a file", "give a folder for the run")
-        transitions = read_dataset(parse_location(data, "DATA"))
-        with _step_progress(steps, f"{algo} on {len(transitions):,} transitions") as bar:
-            trained = train_policy(
-                transitions,
-                algo,
-                steps,
-                seed,
-                eval_task=eval_task,
-                eval_every=eval_every,
-                eval_episodes=eval_episodes,
-                eval_max_steps=eval_max_steps,
-                labelled_fraction=labelled_fraction,
-                progress=bar,
-                device=device,
-                threads=threads,
-            )
-        method = "none (bc ignores rewards)" if algo == "bc" else reward_method
-        save_run(out_dir, trained, {"dataset": data, "reward_method": method})
-    except InputError as exc:
-        _fail(exc)
+    if algo not in ALGOS:
+        raise InputError("algo", f"unknown algorithm {algo!r}", f"use one of {ALGOS}")
+    if out_dir.exists() and not out_dir.is_dir():
+        raise InputError("OUT", f"{out_dir} is a file", "give a folder for the run")
+    data_loc = parse_location(data, "DATA")
+    _check_paths({"DATA": data_loc}, {f"OUT/{name}": out_dir / name for name in RUN_FILES})
+    transitions = read_dataset(data_loc)
+    with _step_progress(steps, f"{algo} on {len(transitions):,} transitions") as bar:
+        trained = train_policy(
+            transitions,
+            algo,
+            steps,
+            seed,
+            eval_task=eval_task,
+            eval_every=eval_every,
+            eval_episodes=eval_episodes,
+            eval_max_steps=eval_max_steps,
+            labelled_fraction=labelled_fraction,
+            progress=bar,
+            device=device,
+            threads=threads,
+        )
+    method = "none (bc ignores rewards)" if algo == "bc" else reward_method
+    save_run(out_dir, trained, {"dataset": data, "reward_method": method})
     table = Table(title=f"rewardprop train-policy: {algo}", show_header=False)
     table.add_row("gradient steps", f"{steps:,} ({trained.steps_per_second:.1f} per second)")
     for p in trained.curve:
@@ -602,18 +621,14 @@ def evaluate(
     threads: ThreadsOpt = None,
 ) -> None:
     """Roll POLICY out in TASK: mean and std of the return, and the success rate (Meta-World)."""
-    _setup(threads)
     from rewardprop.rl.evaluation import evaluate_policy
     from rewardprop.rl.training import load_policy
 
-    try:
-        learner = load_policy(policy, device)
-        with _step_progress(episodes, f"evaluating in {task}") as bar:
-            result = evaluate_policy(
-                learner, task, episodes, seed, max_steps, lambda done: bar(done, f"episode {done}")
-            )
-    except InputError as exc:
-        _fail(exc)
+    learner = load_policy(policy, device)
+    with _step_progress(episodes, f"evaluating in {task}") as bar:
+        result = evaluate_policy(
+            learner, task, episodes, seed, max_steps, lambda done: bar(done, f"episode {done}")
+        )
     if json_out:
         out.print_json(json.dumps(result.as_dict()))
         return
@@ -625,9 +640,5 @@ def evaluate(
 
 
 def main() -> None:
-    """Entry point of the `rewardprop` script."""
-    try:
-        app()
-    except KeyboardInterrupt:
-        console.print("interrupted")
-        sys.exit(130)
+    """Run the command line (the `rewardprop` script goes through `rewardprop._entry`)."""
+    app()

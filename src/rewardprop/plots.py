@@ -38,7 +38,7 @@ def plot_pred_vs_true(
     seed: int = 0,
 ) -> Path:
     """One scatter panel per method of predicted against true reward, with MSE and r."""
-    from rewardprop.propagator import pearson
+    from rewardprop.metrics import pearson
 
     plt = _pyplot()
     n = len(predictions)

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import numbers
 import time
 import warnings
 from collections.abc import Callable, Iterator
@@ -15,6 +16,24 @@ import scipy.sparse as sp
 
 from rewardprop.data.transitions import Transitions
 from rewardprop.errors import DegenerateInputWarning, InputError
+from rewardprop.estimator import (
+    BOOL,
+    FRACTION,
+    NONE,
+    SEED,
+    Check,
+    Constraint,
+    Estimator,
+    Interval,
+    Options,
+    Types,
+    check_params,
+    check_same_data,
+    fingerprint,
+    positive_int,
+    require_labels,
+    trivial_transduction,
+)
 from rewardprop.factors import FactorSpec, parse_factor_spec
 from rewardprop.fit import (
     FitResult,
@@ -30,12 +49,14 @@ from rewardprop.graph.edges import (
     edge_energies,
     linear_energy,
     row_chunks,
+    scaled_energy,
     softmax_neg,
     top_k_by_energy,
     with_episode_neighbours,
 )
 from rewardprop.graph.features import FeatureLayout, build_layout
 from rewardprop.graph.neighbours import BACKENDS, knn, resolve_device
+from rewardprop.metrics import pearson
 from rewardprop.seeding import make_rng
 from rewardprop.solve import SOLVERS, SolveResult, harmonic_solve
 from rewardprop.threads import limited_threads
@@ -59,67 +80,46 @@ EXACT_LIMIT = 40_000
 Progress = Callable[[str], None]
 
 
-@dataclass(frozen=True)
-class _Param:
-    check: Callable[[Any], bool]
-    expected: str
+def _one_dim(v: Any) -> None:
+    if np.ndim(v) != 1:
+        raise ValueError("not one-dimensional")
 
 
-def _is_int(lo: int) -> Callable[[Any], bool]:
-    return lambda v: bool(isinstance(v, int | np.integer) and not isinstance(v, bool) and v >= lo)
-
-
-def _opt_int(lo: int) -> Callable[[Any], bool]:
-    return lambda v: v is None or _is_int(lo)(v)
+def _callable(v: Any) -> None:
+    if not callable(v):
+        raise TypeError("not callable")
 
 
 #: the declared parameter constraints, checked in `fit`
-PARAMETERS: dict[str, _Param] = {
-    "factors": _Param(
-        lambda v: v is None or isinstance(v, str | FactorSpec), "a spec string or FactorSpec"
-    ),
-    "k": _Param(_is_int(1), "an int >= 1"),
-    "norm": _Param(lambda v: _safe(check_norm, v), "1, 1.5, 2, 2.5 or inf"),
-    "f": _Param(lambda v: v in ("linear", "mlp"), "'linear' or 'mlp'"),
-    "solver": _Param(lambda v: v in SOLVERS, f"one of {SOLVERS}"),
-    "exact": _Param(lambda v: isinstance(v, bool), "True or False"),
-    "slice_size": _Param(_opt_int(2), "None or an int >= 2"),
-    "validation_fraction": _Param(
-        lambda v: isinstance(v, float | int) and 0.0 <= v < 1.0, "a float in [0, 1)"
-    ),
-    "validation_folds": _Param(_is_int(1), "an int >= 1"),
-    "tol": _Param(lambda v: isinstance(v, float) and 0 < v < 1, "a float in (0, 1)"),
-    "neighbours": _Param(lambda v: v in BACKENDS, f"one of {BACKENDS}"),
-    "fit_rounds": _Param(_is_int(0), "an int >= 0"),
-    "max_train_queries": _Param(_opt_int(1), "None or an int >= 1"),
-    "next_observations": _Param(lambda v: isinstance(v, bool), "True or False"),
-    "episode_edges": _Param(lambda v: isinstance(v, bool), "True or False"),
-    "scale_search": _Param(lambda v: isinstance(v, bool), "True or False"),
-    "factor_weights": _Param(
-        lambda v: v is None or isinstance(v, dict) or np.ndim(v) == 1,
-        "None, a dict of factor name to weight, or one weight per factor",
-    ),
-    "random_state": _Param(_opt_int(0), "None or an int >= 0"),
-    "device": _Param(lambda v: isinstance(v, str), "'auto', 'cpu' or 'cuda'"),
+PARAMETERS: dict[str, list[Constraint]] = {
+    "factors": [NONE, Types((str, FactorSpec), "a spec string or FactorSpec")],
+    "k": positive_int(1),
+    "norm": [Check(check_norm, "1, 1.5, 2, 2.5 or inf")],
+    "f": [Options(("linear", "mlp"))],
+    "solver": [Options(SOLVERS)],
+    "exact": [BOOL],
+    "slice_size": [NONE, *positive_int(2)],
+    "validation_fraction": FRACTION,
+    "validation_folds": positive_int(1),
+    "tol": [Interval(numbers.Real, 0.0, 1.0, closed="neither")],
+    "neighbours": [Options(BACKENDS)],
+    "fit_rounds": positive_int(0),
+    "max_train_queries": [NONE, *positive_int(1)],
+    "next_observations": [BOOL],
+    "episode_edges": [BOOL],
+    "scale_search": [BOOL],
+    "factor_weights": [
+        NONE,
+        Types((dict,)),
+        Check(_one_dim, "None, a dict of factor name to weight, or one weight per factor"),
+    ],
+    "random_state": SEED,
+    "device": [Types((str,), "'auto', 'cpu' or 'cuda'")],
+    "progress": [NONE, Check(_callable, "None or a function of the stage name")],
 }
 
 
-def _safe(fn: Callable[[Any], Any], v: Any) -> bool:
-    try:
-        fn(v)
-    except (InputError, ValueError, TypeError):
-        return False
-    return True
-
-
-def pearson(a: F64, b: F64) -> float:
-    """Pearson correlation; NaN when either side is constant or has fewer than two values."""
-    if a.size < 2 or np.std(a) == 0 or np.std(b) == 0:
-        return float("nan")
-    return float(np.corrcoef(a, b)[0, 1])
-
-
-class RewardPropagator:
+class RewardPropagator(Estimator):
     """Infer missing rewards by transductive propagation on a learned graph (TRAIN).
 
     Parameters
@@ -233,25 +233,13 @@ class RewardPropagator:
         self.progress = progress
 
     # ------------------------------------------------------------------------------------
-    def get_params(self) -> dict[str, Any]:
-        return {name: getattr(self, name) for name in (*PARAMETERS, "progress")}
+    parameter_constraints = PARAMETERS
 
-    def set_params(self, **params: Any) -> RewardPropagator:
-        for name, value in params.items():
-            if name not in PARAMETERS and name != "progress":
-                raise InputError(name, "is not a parameter", f"use one of {sorted(PARAMETERS)}")
-            setattr(self, name, value)
-        return self
-
-    def __repr__(self) -> str:
-        args = ", ".join(f"{k}={v!r}" for k, v in self.get_params().items() if k != "progress")
-        return f"RewardPropagator({args})"
-
-    def _validate_params(self) -> None:
-        for name, rule in PARAMETERS.items():
-            value = getattr(self, name)
-            if not rule.check(value):
-                raise InputError(name, f"got {value!r}", f"use {rule.expected}")
+    def __getstate__(self) -> dict[str, Any]:
+        # a progress callback (the CLI's bar) is a closure: a pickled model leaves it behind
+        state = dict(self.__dict__)
+        state["progress"] = None
+        return state
 
     @contextmanager
     def _stage(self, name: str) -> Iterator[None]:
@@ -282,7 +270,7 @@ class RewardPropagator:
         rewards: np.ndarray | None,
         next_observations: np.ndarray | None,
     ) -> RewardPropagator:
-        self._validate_params()
+        check_params(self)
         if isinstance(X, Transitions):
             t = X
         else:
@@ -316,13 +304,7 @@ class RewardPropagator:
         spec.validate(t.obs_dim, t.act_dim, t.next_observations is not None)
         self.factor_spec_ = spec
         self.factor_names_ = spec.names
-        n_lab = int(lab.sum())
-        if n_lab == 0:
-            raise InputError(
-                "rewards",
-                "no reward is given (all are NaN or labelled is all False)",
-                "annotate at least a few transitions; rewardprop infers the rest",
-            )
+        require_labels(lab)
         if Z < 2:
             raise InputError("observations", f"only {Z} transition", "give at least 2")
         block = self.slice_size or Z
@@ -334,25 +316,10 @@ class RewardPropagator:
                 f"use k <= {k_max} (k must be smaller than the number of transitions)",
             )
         self._defaults()
-        if n_lab == Z:
-            warnings.warn(
-                "every reward is given: nothing to infer, the output equals the input",
-                DegenerateInputWarning,
-                stacklevel=2,
-            )
-            self.transduction_ = rewards_all.copy()
-            return self
-        given = rewards_all[lab]
-        if np.all(given == given[0]):
-            warnings.warn(
-                f"all {n_lab} given rewards equal {float(given[0])!r}: every inferred reward "
-                "is that constant (the maximum principle allows nothing else)",
-                DegenerateInputWarning,
-                stacklevel=2,
-            )
-            out = rewards_all.copy()
-            out[~lab] = given[0]
-            self.transduction_ = out
+        self.fingerprint_ = fingerprint(t)
+        trivial = trivial_transduction(rewards_all, lab)
+        if trivial is not None:
+            self.transduction_ = trivial
             return self
         with self._stage("standardise"):
             layout = build_layout(spec, t.observations, t.actions, t.next_observations)
@@ -498,7 +465,7 @@ class RewardPropagator:
                     parts, lab, val_idx, rewards, X, layout, p, energy, theta, device, seed
                 )
             if scale != 1.0:
-                theta, energy = theta * scale, _scaled(energy, scale)
+                theta, energy = theta * scale, scaled_energy(energy, scale)
                 graph = _edge_weights(parts[0] * scale, parts[1])
                 if fit is not None:
                     fit = replace(fit, theta=theta, energy=energy)
@@ -617,7 +584,7 @@ class RewardPropagator:
         for c in SCALE_GRID:
 
             def fb(m: BoolArray, nodes: BoolArray, c: float = c) -> F64:
-                en = _scaled(energy, c)
+                en = scaled_energy(energy, c)
                 return self._fallback(X, rewards, m, nodes, layout, p, en, theta * c, device, seed)
 
             with warnings.catch_warnings():
@@ -763,26 +730,44 @@ class RewardPropagator:
         """Rewards of new pairs: softmax-weighted mean over their neighbours among the graph's
         nodes, of those nodes' given or inferred rewards."""
         self._check_fitted()
+        obs, act = np.asarray(observations), np.asarray(actions)
+        for name, arr, width in (
+            ("observations", obs, self.obs_dim_),
+            ("actions", act, self.act_dim_),
+        ):
+            if arr.ndim != 2:
+                raise InputError(
+                    name,
+                    f"has shape {arr.shape}",
+                    f"give a 2-D array (n, {width}); for one pair use {name}[None]",
+                )
+            if arr.shape[1] != width:
+                raise InputError(
+                    name,
+                    f"has {arr.shape[1]} columns but the fit saw {width}",
+                    "give matching widths",
+                )
+        if obs.shape[0] != act.shape[0]:
+            raise InputError(
+                "actions",
+                f"has {act.shape[0]} rows but observations has {obs.shape[0]}",
+                "give one action per observation",
+            )
+        if obs.shape[0] == 0:
+            return np.empty(0)
         if not hasattr(self, "layout_"):
             # degenerate fit (all given or constant): the constant is the only answer
             value = float(np.nanmean(self.transduction_))
-            return np.full(np.asarray(observations).shape[0], value)
+            return np.full(obs.shape[0], value)
+        n = obs.shape[0]
         probe = Transitions(
-            observations,
-            actions,
-            np.zeros(np.asarray(observations).shape[0]),
-            np.zeros(np.asarray(observations).shape[0], dtype=bool),
-            np.zeros(np.asarray(observations).shape[0], dtype=bool),
+            obs,
+            act,
+            np.zeros(n),
+            np.zeros(n, dtype=bool),
+            np.zeros(n, dtype=bool),
             next_observations=next_observations,
         )
-        for name, width, fitted in (
-            ("observations", probe.obs_dim, self.obs_dim_),
-            ("actions", probe.act_dim, self.act_dim_),
-        ):
-            if width != fitted:
-                raise InputError(
-                    name, f"has {width} columns but the fit saw {fitted}", "give matching widths"
-                )
         Xq = self.layout_.transform(probe.observations, probe.actions, probe.next_observations)
         p = check_norm(self.norm)
         k = min(self.k, self.features_.shape[0])
@@ -807,18 +792,10 @@ class RewardPropagator:
     def transform(self, transitions: Transitions) -> Transitions:
         """The same record with every missing reward filled (given ones unchanged)."""
         self._check_fitted()
-        if len(transitions) != self.n_samples_:
-            raise InputError(
-                "transitions",
-                f"has {len(transitions)} rows but the fit saw {self.n_samples_}",
-                "transform the dataset that was fitted, or use predict for new pairs",
-            )
+        check_same_data(self, transitions)
         given = transitions.labelled_mask
         filled = np.where(given, transitions.rewards, self.transduction_)
         return transitions.with_rewards(filled, labelled=given)
-
-    def fit_transform(self, transitions: Transitions) -> Transitions:
-        return self.fit(transitions).transform(transitions)
 
 
 def _edge_weights(e: F64, nb: npt.NDArray[np.int64]) -> sp.csr_matrix:
@@ -832,17 +809,6 @@ def _edge_weights(e: F64, nb: npt.NDArray[np.int64]) -> sp.csr_matrix:
     graph.eliminate_zeros()  # the episode candidates that were duplicates or missing
     graph.sort_indices()
     return graph
-
-
-def _scaled(energy: Energy, c: float) -> Energy:
-    if c == 1.0:
-        return energy
-
-    def scaled(rho_sq: F64) -> F64:
-        out: F64 = c * energy(rho_sq)
-        return out
-
-    return scaled
 
 
 @dataclass

@@ -34,8 +34,13 @@ def make_method(name: str, random_state: int = 0, **params: Any) -> Any:
     if name not in _BASELINES:
         raise InputError("method", f"unknown method {name!r}", f"use one of {METHODS}")
     cls = _BASELINES[name]
-    if "random_state" in cls.__init__.__code__.co_varnames:
+    if "random_state" in cls.param_names():
         params["random_state"] = random_state
+    unknown = sorted(set(params) - set(cls.param_names()))
+    if unknown:
+        raise InputError(
+            unknown[0], f"is not a parameter of {name}", f"use one of {cls.param_names()}"
+        )
     return cls(**params)
 
 

@@ -2,11 +2,14 @@
 
 from __future__ import annotations
 
+from typing import ClassVar
+
 import numpy as np
 
 from rewardprop.baselines.base import F64, BaselineModel
 from rewardprop.data.transitions import Transitions
 from rewardprop.errors import InputError
+from rewardprop.estimator import Constraint, Options, positive_int
 from rewardprop.graph.neighbours import knn
 
 
@@ -19,9 +22,18 @@ class KNNRewards(BaselineModel):
     weights : {"uniform", "distance"}, default "uniform"
     """
 
-    def __init__(self, k: int = 10, weights: str = "uniform") -> None:
+    parameter_constraints: ClassVar[dict[str, list[Constraint]]] = {
+        **BaselineModel.parameter_constraints,
+        "k": positive_int(1),
+        "weights": [Options(("uniform", "distance"))],
+    }
+
+    def __init__(
+        self, k: int = 10, weights: str = "uniform", validation_fraction: float = 0.2
+    ) -> None:
         self.k = k
         self.weights = weights
+        self.validation_fraction = validation_fraction
 
     def _fit_predict(self, X: F64, rewards: F64, lab: np.ndarray, t: Transitions) -> F64:
         if self.weights not in ("uniform", "distance"):

@@ -2,7 +2,9 @@
 
 from __future__ import annotations
 
+import numbers
 import warnings
+from typing import ClassVar
 
 import numpy as np
 
@@ -10,6 +12,7 @@ from rewardprop.baselines.base import F64, BaselineModel
 from rewardprop.baselines.nets import MLPConfig, train_mlp
 from rewardprop.data.transitions import Transitions
 from rewardprop.errors import DegenerateInputWarning
+from rewardprop.estimator import SEED, Constraint, Interval, Types, positive_int
 from rewardprop.seeding import make_rng
 
 
@@ -21,9 +24,18 @@ class GaussianLP(BaselineModel):
     between random pairs of standardised state-action vectors (Zhu and Ghahramani 2002).
     """
 
-    def __init__(self, k: int = 32, random_state: int = 0) -> None:
+    parameter_constraints: ClassVar[dict[str, list[Constraint]]] = {
+        **BaselineModel.parameter_constraints,
+        "k": positive_int(1),
+        "random_state": SEED,
+    }
+
+    def __init__(
+        self, k: int = 32, random_state: int = 0, validation_fraction: float = 0.2
+    ) -> None:
         self.k = k
         self.random_state = random_state
+        self.validation_fraction = validation_fraction
 
     def _fit_predict(self, X: F64, rewards: F64, lab: np.ndarray, t: Transitions) -> F64:
         from rewardprop.propagator import RewardPropagator
@@ -61,13 +73,23 @@ class TGR(BaselineModel):
     classifies success labels; we regress the reward with the same recipe. No public code exists.
     """
 
+    parameter_constraints: ClassVar[dict[str, list[Constraint]]] = {
+        **BaselineModel.parameter_constraints,
+        "unlabelled_weight": [Interval(numbers.Real, 0.0, None)],
+        "self_training_rounds": positive_int(0),
+        "config": [Types((MLPConfig, type(None)), "an MLPConfig or None")],
+        "random_state": SEED,
+    }
+
     def __init__(
         self,
         unlabelled_weight: float = 0.1,
         self_training_rounds: int = 2,
         config: MLPConfig | None = None,
         random_state: int = 0,
+        validation_fraction: float = 0.2,
     ) -> None:
+        self.validation_fraction = validation_fraction
         self.unlabelled_weight = unlabelled_weight
         self.self_training_rounds = self_training_rounds
         self.config = config or MLPConfig(epochs=60, patience=8)
@@ -105,6 +127,15 @@ class PhiGCN(BaselineModel):
     reward (the paper uses it as a shaping potential).
     """
 
+    parameter_constraints: ClassVar[dict[str, list[Constraint]]] = {
+        **BaselineModel.parameter_constraints,
+        "hidden": positive_int(1),
+        "lam": [Interval(numbers.Real, 0.0, None)],
+        "epochs": positive_int(1),
+        "lr": [Interval(numbers.Real, 0.0, None, closed="neither")],
+        "random_state": SEED,
+    }
+
     def __init__(
         self,
         hidden: int = 64,
@@ -112,7 +143,9 @@ class PhiGCN(BaselineModel):
         epochs: int = 300,
         lr: float = 1e-2,
         random_state: int = 0,
+        validation_fraction: float = 0.2,
     ) -> None:
+        self.validation_fraction = validation_fraction
         self.hidden = hidden
         self.lam = lam
         self.epochs = epochs

@@ -2,19 +2,31 @@
 
 from __future__ import annotations
 
+import numbers
+from typing import ClassVar
+
 import numpy as np
 
 from rewardprop.baselines.base import F64, BaselineModel
 from rewardprop.baselines.nets import MLPConfig, train_mlp
 from rewardprop.data.transitions import Transitions
+from rewardprop.estimator import SEED, Constraint, Interval, Types
 
 
 class ZeroFill(BaselineModel):
     """Unlabelled rewards set to a constant, zero by default (the reward fill of UDS,
     Yu et al. 2022, which takes zero as the minimum reward)."""
 
-    def __init__(self, value: float = 0.0) -> None:
+    bounded: ClassVar[bool] = False
+
+    parameter_constraints: ClassVar[dict[str, list[Constraint]]] = {
+        **BaselineModel.parameter_constraints,
+        "value": [Interval(numbers.Real, None, None)],
+    }
+
+    def __init__(self, value: float = 0.0, validation_fraction: float = 0.2) -> None:
         self.value = value
+        self.validation_fraction = validation_fraction
 
     def _fit_predict(self, X: F64, rewards: F64, lab: np.ndarray, t: Transitions) -> F64:
         return np.full(int((~lab).sum()), float(self.value))
@@ -24,9 +36,21 @@ class MLPRewards(BaselineModel):
     """An MLP regressor trained on the labelled state-action pairs, early stopping on 15 % of
     them held out; what most users would try first."""
 
-    def __init__(self, config: MLPConfig | None = None, random_state: int = 0) -> None:
+    parameter_constraints: ClassVar[dict[str, list[Constraint]]] = {
+        **BaselineModel.parameter_constraints,
+        "config": [Types((MLPConfig, type(None)), "an MLPConfig or None")],
+        "random_state": SEED,
+    }
+
+    def __init__(
+        self,
+        config: MLPConfig | None = None,
+        random_state: int = 0,
+        validation_fraction: float = 0.2,
+    ) -> None:
         self.config = config or MLPConfig()
         self.random_state = random_state
+        self.validation_fraction = validation_fraction
 
     def _fit_predict(self, X: F64, rewards: F64, lab: np.ndarray, t: Transitions) -> F64:
         model = train_mlp(X[lab], rewards[lab], config=self.config, seed=self.random_state)

@@ -8,20 +8,18 @@ then renamed over it, so a failed write never leaves a half file and the input i
 
 from __future__ import annotations
 
-import contextlib
 import io
 import os
-import shutil
-import tempfile
 import warnings
 import zipfile
-from collections.abc import Iterator, Mapping
+from collections.abc import Mapping
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Literal
 
 import numpy as np
 
+from rewardprop.data.atomic import atomic_path
 from rewardprop.data.transitions import CORE_KEYS, ArrayLayout, Transitions
 from rewardprop.errors import InputError
 
@@ -42,6 +40,50 @@ class Location:
         if self.format == "minari":
             return f"minari:{self.dataset_id or self.path}"
         return str(self.path)
+
+    def resolved(self) -> Path:
+        """The absolute, symlink-free path the location reads or writes (a Minari dataset's
+        root folder), so that two spellings of one place compare equal."""
+        if self.format == "minari":
+            return _minari_root(self).resolve()
+        assert self.path is not None
+        return Path(os.path.abspath(self.path)).resolve()
+
+
+def _overlaps(a: Path, b: Path) -> bool:
+    if a == b or a in b.parents or b in a.parents:
+        return True
+    try:
+        return a.exists() and b.exists() and os.path.samefile(a, b)
+    except OSError:
+        return False
+
+
+def check_distinct(
+    inputs: Mapping[str, Location | Path], outputs: Mapping[str, Location | Path]
+) -> None:
+    """Refuse an output that is an input, holds one, or is another output (any spelling)."""
+
+    def where(x: Location | Path) -> Path:
+        return x.resolved() if isinstance(x, Location) else Path(os.path.abspath(x)).resolve()
+
+    ins = {name: where(x) for name, x in inputs.items()}
+    seen: dict[str, Path] = {}
+    for name, x in outputs.items():
+        p = where(x)
+        for other, q in ins.items():
+            if _overlaps(p, q):
+                raise InputError(
+                    name,
+                    f"{p} is the input {other}",
+                    f"write {name} to another path: inputs are never modified",
+                )
+        for other, q in seen.items():
+            if _overlaps(p, q):
+                raise InputError(
+                    name, f"{p} is also given as {other}", "give every output its own path"
+                )
+        seen[name] = p
 
 
 def parse_location(text: str | Path, field: str = "path") -> Location:
@@ -151,34 +193,6 @@ def arrays_from_transitions(t: Transitions) -> dict[str, np.ndarray]:
 
 
 # ------------------------------------------------------------------------------------------
-# atomic writes
-
-
-@contextlib.contextmanager
-def _atomic_path(target: Path, is_dir: bool = False) -> Iterator[Path]:
-    target = target.resolve()
-    target.parent.mkdir(parents=True, exist_ok=True)
-    tmp_dir = Path(tempfile.mkdtemp(prefix=f".{target.name}.", dir=target.parent))
-    tmp = tmp_dir / target.name
-    try:
-        yield tmp
-        if is_dir and target.exists():
-            old = tmp_dir / ".old"
-            os.replace(target, old)
-            os.replace(tmp, target)
-        else:
-            os.replace(tmp, target)
-    finally:
-        shutil.rmtree(tmp_dir, ignore_errors=True)
-
-
-def atomic_path(target: str | Path) -> contextlib.AbstractContextManager[Path]:
-    """A temporary path beside ``target`` that is renamed over it when the block succeeds
-    (and removed when it fails), for writers that need a file name (e.g. d3rlpy's ``save``)."""
-    return _atomic_path(Path(target))
-
-
-# ------------------------------------------------------------------------------------------
 # NPZ
 
 
@@ -193,12 +207,32 @@ def _write_npz(arrays: Mapping[str, np.ndarray], path: Path) -> None:
         for key in sorted(arrays):
             info = zipfile.ZipInfo(f"{key}.npy", date_time=(1980, 1, 1, 0, 0, 0))
             buf = io.BytesIO()
-            np.lib.format.write_array(buf, np.asanyarray(arrays[key]), allow_pickle=False)
+            np.lib.format.write_array(buf, _plain(key, arrays[key]), allow_pickle=False)
             zf.writestr(info, buf.getvalue())
+
+
+def _plain(key: str, value: np.ndarray) -> np.ndarray:
+    """The array with a dtype NPZ stores as it is: no Python objects, no dtype metadata
+    (h5py tags its string dtypes; numpy would drop the tag with a warning)."""
+    arr = np.asanyarray(value)
+    if arr.dtype.hasobject:
+        raise InputError(
+            key,
+            f"holds Python objects (dtype {arr.dtype}), which NPZ cannot store without pickle",
+            "store numbers or strings, or write to .h5",
+        )
+    if arr.dtype.metadata is not None:
+        plain = np.dtype(arr.dtype.descr) if arr.dtype.names else np.dtype(arr.dtype.str)
+        arr = arr.astype(plain)
+    return arr
 
 
 # ------------------------------------------------------------------------------------------
 # HDF5
+
+
+#: dataset creation properties carried from an HDF5 input to an HDF5 output
+_H5_PROPERTIES = ("compression", "compression_opts", "shuffle", "fletcher32", "scaleoffset")
 
 
 def _read_hdf5(path: Path) -> Transitions:
@@ -206,12 +240,22 @@ def _read_hdf5(path: Path) -> Transitions:
 
     arrays: dict[str, np.ndarray] = {}
     attrs: dict[str, dict[str, Any]] = {}
+    props: dict[str, dict[str, Any]] = {}
     try:
         with h5py.File(path, "r") as f:
 
             def visit(name: str, obj: Any) -> None:
                 if isinstance(obj, h5py.Dataset):
-                    arrays[name] = obj[()]
+                    info = h5py.check_string_dtype(obj.dtype)
+                    if info is not None and info.length is None:
+                        # variable-length strings: as str (numpy's U), not as Python objects
+                        arrays[name] = np.array(obj.asstr()[()], dtype=str)
+                    else:
+                        arrays[name] = obj[()]
+                    props[name] = {k: getattr(obj, k) for k in _H5_PROPERTIES}
+                    props[name]["chunks"] = obj.chunks
+                    if info is not None:
+                        props[name]["string"] = (info.encoding, info.length)
                 if obj.attrs:
                     attrs[name] = dict(obj.attrs)
 
@@ -222,15 +266,39 @@ def _read_hdf5(path: Path) -> Transitions:
         raise InputError(
             "path", f"cannot read {path} as HDF5: {exc}", "give a valid HDF5 file"
         ) from exc
-    return transitions_from_arrays(arrays, metadata={"hdf5_attrs": attrs})
+    return transitions_from_arrays(arrays, metadata={"hdf5_attrs": attrs, "hdf5_datasets": props})
 
 
-def _write_hdf5(arrays: Mapping[str, np.ndarray], path: Path, attrs: Mapping[str, Any]) -> None:
+def _write_hdf5(
+    arrays: Mapping[str, np.ndarray],
+    path: Path,
+    attrs: Mapping[str, Any],
+    props: Mapping[str, Mapping[str, Any]],
+) -> None:
     import h5py
 
     with h5py.File(path, "w", track_order=True) as f:
         for key in sorted(arrays):
-            f.create_dataset(key, data=np.asarray(arrays[key]), track_times=False)
+            data = np.asarray(arrays[key])
+            kw: dict[str, Any] = {}
+            prop = props.get(key, {})
+            string = prop.get("string")
+            if data.dtype.kind == "U" or (string is not None and string[1] is None):
+                # h5py cannot store numpy's U: variable-length UTF-8 (or the source's encoding)
+                kw["dtype"] = h5py.string_dtype(string[0] if string else "utf-8")
+                data = np.array(data.astype(str).tolist(), dtype=object)
+            if data.ndim and prop:
+                kw.update({k: prop[k] for k in _H5_PROPERTIES if prop.get(k) is not None})
+                chunks = prop.get("chunks")
+                if chunks is not None and len(chunks) == data.ndim:
+                    kw["chunks"] = tuple(
+                        min(c, max(1, s)) for c, s in zip(chunks, data.shape, strict=True)
+                    )
+            if data.dtype.hasobject and "dtype" not in kw:
+                raise InputError(
+                    key, f"holds Python objects (dtype {data.dtype})", "store numbers or strings"
+                )
+            f.create_dataset(key, data=data, track_times=False, **kw)
         for name, values in attrs.items():
             obj = f if name == "" else f.get(name)
             if obj is None:
@@ -243,13 +311,38 @@ def _write_hdf5(arrays: Mapping[str, np.ndarray], path: Path, attrs: Mapping[str
 # Minari
 
 
+def _minari_datasets_dir() -> Path:
+    # minari's own rule (minari.storage.get_dataset_path), without its side effect of
+    # creating the folder
+    env = os.environ.get("MINARI_DATASETS_PATH")
+    return Path(env) if env else Path.home() / ".minari" / "datasets"
+
+
 def _minari_root(loc: Location) -> Path:
     if loc.path is not None:
         p = loc.path
         return p if (p / "data").is_dir() or not (p / "metadata.json").exists() else p.parent
-    from minari.storage import get_dataset_path
+    assert loc.dataset_id is not None
+    return _minari_datasets_dir() / loc.dataset_id
 
-    return Path(get_dataset_path(loc.dataset_id))
+
+#: Minari metadata keys that describe the file written, not the data: set anew on writing
+_MINARI_FORMAT_KEYS = frozenset(
+    {
+        "observation_space",
+        "action_space",
+        "env_spec",
+        "data_format",
+        "jpeg_encoding",
+        "minari_version",
+        "total_episodes",
+        "total_steps",
+        "dataset_size",
+        "dataset_id",
+    }
+)
+#: step arrays of an NPZ/HDF5 source that have no ``infos/`` prefix travel in this info group
+MINARI_EXTRAS_GROUP = "rewardprop_extras"
 
 
 def _flatten_space_obs(obs: Any, space: Any, prefix: str = "") -> list[tuple[str, np.ndarray]]:
@@ -318,17 +411,25 @@ def _read_minari(loc: Location) -> Transitions:
     arrays.pop("infos_reset/labelled", None)
     if labelled is not None:
         arrays["labelled"] = labelled.astype(bool)
-    meta = {
+    group = f"infos/{MINARI_EXTRAS_GROUP}/"
+    for key in [k for k in arrays if k.startswith((group, f"infos_reset/{MINARI_EXTRAS_GROUP}/"))]:
+        value = arrays.pop(key)
+        if key.startswith(group):
+            arrays[key.removeprefix(group)] = value
+    raw = dict(ds.storage.metadata)
+    for key, packed in dict(raw.pop(MINARI_EXTRAS_GROUP, None) or {}).items():
+        arrays[key] = np.array(packed["value"], dtype=packed["dtype"]).reshape(packed["shape"])
+    meta: dict[str, Any] = {
         "minari_observation_space": obs_space,
         "minari_action_space": ds.spec.action_space,
         "minari_dataset_id": ds.spec.dataset_id,
-        "minari_info": {
-            key: getattr(ds.spec, key, None)
-            for key in ("algorithm_name", "author", "author_email", "code_permalink", "description")
-        },
+        "minari_env_spec": ds.spec.env_spec,
+        "minari_metadata": {k: v for k, v in raw.items() if k not in _MINARI_FORMAT_KEYS},
     }
-    t = transitions_from_arrays(arrays, metadata=meta, observation_fields=fields)
-    return t
+    task = meta["minari_metadata"].pop("rewardprop_task", None)
+    if task is not None:
+        meta["task"] = task
+    return transitions_from_arrays(arrays, metadata=meta, observation_fields=fields)
 
 
 def _flatten_infos(infos: Mapping[str, Any], prefix: str = "") -> list[tuple[str, np.ndarray]]:
@@ -402,6 +503,7 @@ def _write_minari(t: Transitions, loc: Location) -> None:
         for k in infos_keys
         if f"infos_reset/{k}" in t.extras
     }
+    step_extras, packed_extras = _minari_extras(t)
     buffers = []
     for e, (a, b) in enumerate(zip(starts, stops, strict=True)):
         flat = np.concatenate([t.observations[a:b], t.next_observations[b - 1 : b]])
@@ -410,6 +512,9 @@ def _write_minari(t: Transitions, loc: Location) -> None:
             step = np.asarray(t.extras[f"infos/{k}"])[a:b]
             first = reset_rows[k][e : e + 1] if k in reset_rows else step[:1]
             _set_path(infos, k, np.concatenate([first, step]))
+        for k, value in step_extras.items():
+            step = value[a:b]
+            _set_path(infos, f"{MINARI_EXTRAS_GROUP}/{k}", np.concatenate([step[:1], step]))
         lab = t.labelled_mask[a:b]
         infos["labelled"] = np.concatenate([lab[:1], lab])
         buffers.append(
@@ -425,48 +530,93 @@ def _write_minari(t: Transitions, loc: Location) -> None:
             )
         )
     if loc.dataset_id is not None:
-        from minari.storage import get_dataset_path
-
-        target = Path(get_dataset_path(loc.dataset_id))
+        target = _minari_root(loc)
         dataset_id = loc.dataset_id
     else:
         assert loc.path is not None
         target = loc.path
         dataset_id = str(t.metadata.get("minari_dataset_id", "rewardprop/dataset-v0"))
-    with _atomic_path(target, is_dir=True) as tmp:
-        old = os.environ.get("MINARI_DATASETS_PATH")
-        staging = tmp.parent / "staging"
-        os.environ["MINARI_DATASETS_PATH"] = str(staging)
-        try:
-            meta = t.metadata.get("minari_info", {})
-            with warnings.catch_warnings():
-                # there is no evaluation env for a dataset read from a file
-                warnings.filterwarnings("ignore", message=".*eval_env.*is set to None")
-                warnings.filterwarnings("ignore", message="env_spec is None")
-                _create_minari(
-                    dataset_id,
-                    buffers,
-                    observation_space=obs_space,
-                    action_space=act_space,
-                    algorithm_name=meta.get("algorithm_name") or "rewardprop",
-                    author=meta.get("author") or "rewardprop",
-                    author_email=meta.get("author_email") or "unknown",
-                    code_permalink=meta.get("code_permalink") or "unknown",
-                    description=meta.get("description")
-                    or "Rewards filled by rewardprop (TRAIN); see the 'labelled' info key.",
-                )
-        finally:
-            if old is None:
-                os.environ.pop("MINARI_DATASETS_PATH", None)
-            else:
-                os.environ["MINARI_DATASETS_PATH"] = old
-        os.replace(staging / dataset_id, tmp)
+    source_meta = dict(t.metadata.get("minari_metadata") or {})
+    meta: dict[str, Any] = {
+        "algorithm_name": "rewardprop",
+        "author": {"rewardprop"},
+        "author_email": {"unknown"},
+        "code_permalink": "unknown",
+        "description": "Rewards filled by rewardprop (TRAIN); see the 'labelled' info key.",
+        **source_meta,
+    }
+    for key in ("author", "author_email"):
+        if isinstance(meta[key], list | tuple | str):
+            meta[key] = {meta[key]} if isinstance(meta[key], str) else set(meta[key])
+    if packed_extras:
+        meta[MINARI_EXTRAS_GROUP] = packed_extras
+    if t.metadata.get("task") is not None:
+        meta["rewardprop_task"] = str(t.metadata["task"])
+    with atomic_path(target, is_dir=True) as tmp:
+        _create_minari(
+            tmp / "data",
+            dataset_id,
+            buffers,
+            obs_space,
+            act_space,
+            t.metadata.get("minari_env_spec"),
+            meta,
+        )
 
 
-def _create_minari(dataset_id: str, buffers: list[Any], **kwargs: Any) -> None:
+def _minari_extras(t: Transitions) -> tuple[dict[str, np.ndarray], dict[str, Any]]:
+    """Extras of a non-Minari source: step arrays (one row per transition) go into the step
+    infos under :data:`MINARI_EXTRAS_GROUP`, the rest (e.g. a 0-d task string) into the
+    dataset's metadata; both come back under their own names when read."""
+    step: dict[str, np.ndarray] = {}
+    packed: dict[str, Any] = {}
+    for key, value in t.extras.items():
+        if key.startswith(("infos/", "infos_reset/")):
+            continue
+        arr = np.asarray(value)
+        if arr.ndim and arr.shape[0] == len(t):
+            step[key] = arr
+        elif arr.dtype.kind in "biufU" and arr.size <= 10_000:
+            packed[key] = {"dtype": arr.dtype.str, "shape": list(arr.shape), "value": arr.tolist()}
+        else:
+            raise InputError(
+                key,
+                f"has shape {arr.shape} and dtype {arr.dtype}: a Minari dataset stores only "
+                "step arrays and small metadata",
+                "write to .npz or .h5 instead, or remove that key",
+            )
+    return step, packed
+
+
+def _create_minari(
+    data_path: Path,
+    dataset_id: str,
+    buffers: list[Any],
+    observation_space: Any,
+    action_space: Any,
+    env_spec: Any,
+    metadata: dict[str, Any],
+) -> None:
+    """A Minari dataset at ``data_path`` through minari's own storage (no environment is
+    made: the source's env spec is stored as it is, so ``recover_environment`` works)."""
     import minari
+    from minari.dataset.minari_storage import MinariStorage
 
-    minari.create_dataset_from_buffers(dataset_id, buffers, **kwargs)
+    data_path.mkdir(parents=True)
+    with warnings.catch_warnings():
+        warnings.filterwarnings("ignore", message="env_spec is not serializable")
+        storage = MinariStorage.new(
+            data_path,
+            observation_space=observation_space,
+            action_space=action_space,
+            env_spec=env_spec,
+            # JPEG would change image observations: store them exactly
+            jpeg_encoding=False,
+        )
+    storage.update_metadata(
+        {**metadata, "dataset_id": dataset_id, "minari_version": minari.__version__}
+    )
+    storage.update_episodes(buffers)
 
 
 def _set_path(d: dict[str, Any], path: str, value: Any) -> None:
@@ -503,7 +653,7 @@ def write_dataset(t: Transitions, target: str | Path | Location) -> Location:
     arrays = arrays_from_transitions(t)
     attrs = {name: dict(values) for name, values in t.metadata.get("hdf5_attrs", {}).items()}
     task = t.metadata.get("task")
-    with _atomic_path(loc.path) as tmp:
+    with atomic_path(loc.path) as tmp:
         if loc.format == "npz":
             if task is not None and "task" not in arrays:
                 # NPZ has no attributes: the task id (for `--factors preset`) is a 0-d string
@@ -512,19 +662,19 @@ def write_dataset(t: Transitions, target: str | Path | Location) -> Location:
         else:
             if task is not None:
                 attrs.setdefault("", {})["task"] = str(task)
-            _write_hdf5(arrays, tmp, attrs)
+            _write_hdf5(arrays, tmp, attrs, t.metadata.get("hdf5_datasets", {}))
     return loc
 
 
 def write_arrays_npz(arrays: Mapping[str, np.ndarray], path: str | Path) -> None:
     """Write plain arrays to an NPZ file atomically and reproducibly."""
-    with _atomic_path(Path(path)) as tmp:
+    with atomic_path(Path(path)) as tmp:
         _write_npz(arrays, tmp)
 
 
 def write_text(path: str | Path, text: str) -> None:
     """Write a text file atomically."""
-    with _atomic_path(Path(path)) as tmp:
+    with atomic_path(Path(path)) as tmp:
         tmp.write_text(text)
 
 

@@ -44,7 +44,7 @@ def mask_rewards(
 
 def score_rewards(predicted: F64, truth: dict[str, np.ndarray]) -> dict[str, Any]:
     """MSE and Pearson r of the predicted rewards on the hidden transitions."""
-    from rewardprop.propagator import pearson
+    from rewardprop.metrics import pearson
 
     for key in ("rewards", "hidden"):
         if key not in truth:

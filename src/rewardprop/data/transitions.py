@@ -75,6 +75,16 @@ def _as_flags(name: str, value: Any, n: int) -> BoolArray:
         )
     if arr.dtype.kind == "f" and not np.all(np.isfinite(arr)):
         raise InputError(name, "contains NaN or inf", "store 0/1 flags")
+    if arr.dtype.kind != "b":
+        odd = np.flatnonzero((arr != 0) & (arr != 1))
+        if odd.size:
+            # a flag of 2 or -1 would come back as 1: refuse rather than change it silently
+            values = ", ".join(map(str, np.unique(arr[odd])[:5].tolist()))
+            raise InputError(
+                name,
+                f"holds values other than 0 and 1 ({values}; first at row {int(odd[0])})",
+                "store 0/1 (or boolean) flags",
+            )
     return arr.astype(bool)
 
 
@@ -120,7 +130,7 @@ class Transitions:
         obs = np.asarray(self.observations)
         if obs.ndim == 0 or obs.shape[0] == 0:
             raise InputError(
-                "observations", "the dataset is empty (0 transitions)", "give at least 2 rows"
+                "observations", "the dataset is empty (0 transitions)", "give at least one row"
             )
         obs = _as_float_matrix("observations", obs, None)
         n = obs.shape[0]

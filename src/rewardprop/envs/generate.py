@@ -313,9 +313,10 @@ def write_card(
         "generation_seconds": round(float(seconds), 3),
         "machine": {"python": platform.python_version(), "platform": platform.platform()},
     }
+    from rewardprop.data.io import write_text
+
     out = card_path(path)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    out.write_text(json.dumps(card, indent=2, default=_json_default) + "\n")
+    write_text(out, json.dumps(card, indent=2, default=_json_default) + "\n")
     return out
 
 

@@ -10,6 +10,7 @@ Linear-ReLU-Linear network over ``rho_f^2`` (the authors' public code). Edge wei
 from __future__ import annotations
 
 from collections.abc import Callable
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
@@ -68,12 +69,35 @@ def softmax_neg(energies: F64) -> F64:
     return w
 
 
-def linear_energy(theta: F64) -> Energy:
-    def energy(rho_sq: F64) -> F64:
-        out: F64 = rho_sq @ theta
+@dataclass(frozen=True, eq=False)
+class LinearEnergy:
+    """``f_theta(l) = sum_f theta_f rho_f^2`` (a class, not a closure: fitted models pickle)."""
+
+    theta: F64
+
+    def __call__(self, rho_sq: F64) -> F64:
+        out: F64 = rho_sq @ self.theta
         return out
 
-    return energy
+
+@dataclass(frozen=True, eq=False)
+class ScaledEnergy:
+    """``c * f(l)``: the same neighbour ranking at another temperature."""
+
+    energy: Energy
+    scale: float
+
+    def __call__(self, rho_sq: F64) -> F64:
+        out: F64 = self.scale * self.energy(rho_sq)
+        return out
+
+
+def linear_energy(theta: F64) -> Energy:
+    return LinearEnergy(np.asarray(theta, dtype=np.float64))
+
+
+def scaled_energy(energy: Energy, c: float) -> Energy:
+    return energy if c == 1.0 else ScaledEnergy(energy, c)
 
 
 def edge_energies(

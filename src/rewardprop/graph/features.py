@@ -101,7 +101,8 @@ def build_layout(
         mean, std = stats[f.source]
         n_before = len(columns)
         for c in f.columns:
-            if std[c] <= constant_tol * max(1.0, abs(mean[c])):
+            # constant relative to the column's own magnitude: the same in any units
+            if std[c] <= constant_tol * abs(mean[c]):
                 dropped.append(f"{f.source}[{c}]")
                 continue
             sources.append(f.source)
@@ -146,8 +147,31 @@ def build_layout(
     )
 
 
+#: rows per block of the standardisation statistics (bounds the temporary memory)
+STATS_BLOCK = 65_536
+
+
 def _stats(arr: np.ndarray) -> tuple[F64, F64]:
+    """Mean and standard deviation per column, independent of each column's units.
+
+    Each column is divided by its largest magnitude first, so values near the float limits
+    (1e200 and up) neither overflow when squared nor lose their variation, and the result
+    for ``c * x`` is ``c`` times the result for ``x``. Computed in row blocks (two passes),
+    so a memory-mapped input is never copied whole.
+    """
     a = np.asarray(arr)
-    mean = a.mean(axis=0, dtype=np.float64)
-    std = a.std(axis=0, dtype=np.float64)
-    return mean, std
+    n, d = a.shape
+    blocks = [slice(i, min(n, i + STATS_BLOCK)) for i in range(0, n, STATS_BLOCK)]
+    top = np.zeros(d)
+    for sl in blocks:
+        top = np.maximum(top, np.abs(a[sl]).max(axis=0))
+    unit = np.where(top > 0, top, 1.0)
+    total = np.zeros(d)
+    for sl in blocks:
+        total += (a[sl] / unit).sum(axis=0)
+    mean_u = total / n
+    sq = np.zeros(d)
+    for sl in blocks:
+        sq += (((a[sl] / unit) - mean_u) ** 2).sum(axis=0)
+    std_u = np.sqrt(sq / n)
+    return mean_u * unit, std_u * unit

@@ -36,6 +36,7 @@ POLICY_FILE, CONFIG_FILE, CURVE_CSV, CURVE_PNG = (
     "curve.csv",
     "curve.png",
 )
+RUN_FILES = (POLICY_FILE, CONFIG_FILE, CURVE_CSV, CURVE_PNG)
 CURVE_COLUMNS = ("step", "return_mean", "return_std", "success_rate", "wall_seconds")
 
 #: ``progress(steps_done, what)``: called after every gradient step and before each evaluation.
@@ -324,7 +325,8 @@ def save_run(out_dir: str | Path, trained: TrainedPolicy, provenance: Mapping[st
     Each file is written to a temporary name beside it and renamed, so a reader never sees a
     half-written file. ``provenance`` (dataset path, reward method, ...) joins the config.
     """
-    from rewardprop.data.io import atomic_path, write_text
+    from rewardprop.data.atomic import atomic_path
+    from rewardprop.data.io import write_text
 
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)

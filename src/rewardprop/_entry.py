@@ -1,0 +1,16 @@
+"""The `rewardprop` script: a SIGINT at any moment, start-up imports included, ends in one
+line and exit code 130, not a traceback."""
+
+from __future__ import annotations
+
+import sys
+
+
+def main() -> None:
+    try:
+        from rewardprop.cli import main as run
+
+        run()
+    except KeyboardInterrupt:
+        sys.stderr.write("interrupted\n")
+        sys.exit(130)
