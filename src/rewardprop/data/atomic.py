@@ -127,8 +127,10 @@ def atomic_path(target: str | Path, is_dir: bool = False) -> Iterator[Path]:
     pending = _Pending(tmp_dir, tmp_dir / target.name, target, is_dir)
     try:
         yield pending.tmp
-    except BaseException:
+    except BaseException as exc:
         shutil.rmtree(tmp_dir, ignore_errors=True)
+        if isinstance(exc, OSError) and not exc.filename:
+            exc.filename = str(target)  # a failed write() names no file: name the target
         raise
     stage = _STAGE.get()
     if stage is not None:
