@@ -11,7 +11,6 @@ the held-out estimate with the true MSE. Writes bench/results/core_accuracy.{csv
 from __future__ import annotations
 
 import argparse
-import csv
 import time
 import warnings
 from pathlib import Path
@@ -22,6 +21,7 @@ from rewardprop.envs import make_dataset
 from rewardprop.errors import DegenerateInputWarning
 from rewardprop.propagator import RewardPropagator
 from rewardprop.threads import set_threads
+from runner import CsvTable
 
 RESULTS = Path(__file__).parent / "results"
 TASKS = ("metaworld/drawer-open-v3", "metaworld/hammer-v3", "metaworld/button-press-v3")
@@ -37,7 +37,8 @@ def main() -> None:
     set_threads(1)
     RESULTS.mkdir(exist_ok=True)
     csv_path = RESULTS / "core_accuracy.csv"
-    rows = _read_rows(csv_path)
+    table = results_table(csv_path)
+    rows = table.read()
     done = {(r["task"], int(r["seed"])) for r in rows if r["mode"] == "sparse_exact_weights"}
     for task in args.tasks:
         if all((task, seed) in done for seed in args.seeds):
@@ -83,32 +84,32 @@ def main() -> None:
                     {k: (round(v, 4) if isinstance(v, float) else v) for k, v in rows[-1].items()},
                     flush=True,
                 )
-            with csv_path.open("w", newline="") as fh:
-                writer = csv.DictWriter(fh, fieldnames=list(rows[0]))
-                writer.writeheader()
-                writer.writerows(rows)
+            for row in rows[-3:]:  # the three modes of this (task, seed)
+                table.append(row)
     write_markdown(rows, args)
 
 
-def _read_rows(path: Path) -> list[dict[str, object]]:
-    if not path.exists():
-        return []
-    out: list[dict[str, object]] = []
-    with path.open() as fh:
-        for r in csv.DictReader(fh):
-            row: dict[str, object] = dict(r)
-            for key in ("seed", "n", "n_labelled", "n_held_out"):
-                row[key] = int(r[key])
-            for key in (
-                "mse_hidden",
-                "pearson_hidden",
-                "mse_held_out",
-                "estimate_ratio",
-                "seconds",
-            ):
-                row[key] = float(r[key])
-            out.append(row)
-    return out
+#: the columns of core_accuracy.csv
+COLUMNS = (
+    "task",
+    "seed",
+    "mode",
+    "n",
+    "n_labelled",
+    "mse_hidden",
+    "pearson_hidden",
+    "mse_held_out",
+    "n_held_out",
+    "estimate_ratio",
+    "seconds",
+)
+
+
+def results_table(path: Path) -> CsvTable:
+    """core_accuracy.csv: three rows (the modes) per finished (task, seed)."""
+    ints = dict.fromkeys(("seed", "n", "n_labelled", "n_held_out"), int)
+    floats = ("mse_hidden", "pearson_hidden", "mse_held_out", "estimate_ratio", "seconds")
+    return CsvTable(path, COLUMNS, types={**ints, **dict.fromkeys(floats, float)})
 
 
 def write_markdown(rows: list[dict[str, object]], args: argparse.Namespace) -> None:

@@ -11,7 +11,7 @@ and evaluate it every ``--eval-every`` steps. The methods:
   unlabelled (``--labelled-fraction 0.5``, see ``rewardprop.rl.sampling``), then CRR.
 * ``bc``: behaviour cloning, no rewards.
 
-Each finished run is one row of bench/results/policy.csv (a rerun skips it); its policy,
+Each finished run is appended to bench/results/policy.csv at once (a rerun skips it); its policy,
 config and curve stay in bench/data/policy_runs/. Writes bench/results/policy.md and
 bench/results/policy_curves_<task>.png.
 
@@ -23,17 +23,13 @@ bench/results/policy_curves_<task>.png.
 from __future__ import annotations
 
 import argparse
-import csv
-import io
 import json
 import math
 import shlex
 import sys
 import time
-import traceback
 import warnings
 from collections.abc import Sequence
-from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
 from dataclasses import dataclass
 from multiprocessing import get_context
 from pathlib import Path
@@ -42,6 +38,7 @@ from typing import Any
 import numpy as np
 
 from common import DATA, machine_facts, study_dataset
+from runner import CsvTable, run_jobs
 
 RESULTS = Path(__file__).parent / "results"
 REWARDS = DATA / "policy_rewards"
@@ -109,13 +106,13 @@ def _slug(task: str) -> str:
 def policy_rewards(task: str, method: str, seed: int, data: Any) -> Any:
     """The dataset a method's policy trains on; inferred rewards are cached per
     (task, method, seed) so reruns skip the inference."""
-    from rewardprop.baselines import make_method
     from rewardprop.data.io import read_arrays_npz, write_arrays_npz
     from rewardprop.data.mask import mask_rewards
+    from rewardprop.study import fit_scored
 
     if method == "oracle":
         return data
-    masked, _truth = mask_rewards(data, TASKS[task], seed)
+    masked, truth = mask_rewards(data, TASKS[task], seed)
     if method == "bc":
         return masked  # BC never reads a reward
     path = REWARDS / f"{_slug(task)}_{method}_ratio{TASKS[task]:g}_seed{seed}_n{len(data)}.npz"
@@ -124,7 +121,7 @@ def policy_rewards(task: str, method: str, seed: int, data: Any) -> Any:
         return masked.with_rewards(cached["rewards"], labelled=cached["labelled"])
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")  # degenerate-input notes; the run records the result
-        filled = make_method(method, random_state=seed).fit(masked).transform(masked)
+        filled = fit_scored(masked, truth, method, seed).model.transform(masked)
     write_arrays_npz(
         {"rewards": np.asarray(filled.rewards), "labelled": filled.labelled_mask}, path
     )
@@ -177,59 +174,45 @@ def run_job(job: Job) -> dict[str, Any]:
     }
 
 
-def read_rows(path: Path) -> list[dict[str, Any]]:
-    if not path.exists():
-        return []
-    with path.open(newline="") as fh:
-        rows: list[dict[str, Any]] = list(csv.DictReader(fh))
-    for r in rows:
-        for key in ("seed", "steps"):
-            r[key] = int(r[key])
-        for key in ("return_mean", "return_std", "success_rate", "wall_seconds"):
-            r[key] = float(r[key])
-    return rows
-
-
-def write_rows(path: Path, rows: Sequence[dict[str, Any]]) -> None:
-    from rewardprop.data.io import write_text
-
-    buf = io.StringIO()
-    writer = csv.DictWriter(buf, fieldnames=COLUMNS, lineterminator="\n")
-    writer.writeheader()
-    for r in sorted(rows, key=lambda r: (r["task"], METHODS.index(r["reward_method"]), r["seed"])):
-        writer.writerow({k: (f"{v:.6g}" if isinstance(v, float) else v) for k, v in r.items()})
-    write_text(path, buf.getvalue())
+def results_table(path: Path) -> CsvTable:
+    """policy.csv: one row per finished run, keyed like :attr:`Job.key`."""
+    ints = dict.fromkeys(("seed", "steps"), int)
+    floats = dict.fromkeys(("return_mean", "return_std", "success_rate", "wall_seconds"), float)
+    return CsvTable(
+        path,
+        COLUMNS,
+        key=lambda r: (r["task"], r["reward_method"], r["algo"], r["seed"], r["steps"]),
+        types={**ints, **floats},
+        float_format=".6g",
+        lineterminator="\n",
+    )
 
 
 def run_study(jobs: list[Job], workers: int, csv_path: Path) -> list[dict[str, Any]]:
-    rows = read_rows(csv_path)
-    done = {(r["task"], r["reward_method"], r["algo"], r["seed"], r["steps"]) for r in rows}
+    """Run the jobs not yet in the CSV; each finished run is appended to it at once."""
+    table = results_table(csv_path)
+    rows = table.read()
+    done = table.finished_keys()
     todo = [j for j in jobs if j.key not in done]
     print(f"{len(jobs) - len(todo)} of {len(jobs)} runs already in {csv_path}", flush=True)
     if not todo:
         return rows
     for task in dict.fromkeys(j.task for j in todo):
         study_dataset(task)  # generate once here, not in two workers at the same time
-    # spawn: a fresh interpreter per worker (torch and the simulators do not survive fork)
-    with ProcessPoolExecutor(max_workers=workers, mp_context=get_context("spawn")) as pool:
-        pending: dict[Future[dict[str, Any]], Job] = {pool.submit(run_job, j): j for j in todo}
-        while pending:
-            finished, _ = wait(pending, return_when=FIRST_COMPLETED)
-            for fut in finished:
-                job = pending.pop(fut)
-                try:
-                    row = fut.result()
-                except Exception:  # one failed run must not end the study: report and go on
-                    print(f"FAILED {job}:\n{traceback.format_exc()}", file=sys.stderr, flush=True)
-                    continue
-                rows.append(row)
-                write_rows(csv_path, rows)
-                print(
-                    f"[{len(rows)}/{len(jobs)}] {job.task} {job.method} seed {job.seed}: "
-                    f"return {row['return_mean']:.1f}, success {row['success_rate']:.2f}, "
-                    f"{row['wall_seconds']:.0f} s",
-                    flush=True,
-                )
+
+    def finished(job: Job, row: dict[str, Any]) -> None:
+        rows.append(row)
+        table.append(row)
+        print(
+            f"[{len(rows)}/{len(jobs)}] {job.task} {job.method} seed {job.seed}: "
+            f"return {row['return_mean']:.1f}, success {row['success_rate']:.2f}, "
+            f"{row['wall_seconds']:.0f} s",
+            flush=True,
+        )
+
+    # spawn: a fresh interpreter per worker (torch and the simulators do not survive fork);
+    # one failed run must not end the study: it is reported and the rest go on
+    run_jobs(todo, run_job, finished, workers, mp_context=get_context("spawn"), keep_going=True)
     return rows
 
 
@@ -484,7 +467,7 @@ def main(argv: list[str] | None = None) -> int:
     given = [a for a in (sys.argv[1:] if argv is None else argv) if a != "--markdown-only"]
     command = ".venv/bin/python bench/policy.py " + shlex.join(given)
     if args.markdown_only:
-        rows = read_rows(csv_path)
+        rows = results_table(csv_path).read()
     else:
         jobs = [
             Job(t, m, s, args.steps, args.eval_every, args.eval_episodes)

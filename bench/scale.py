@@ -14,7 +14,6 @@ committed); smaller Z are prefixes of it.
 from __future__ import annotations
 
 import argparse
-import csv
 import json
 import resource
 import subprocess
@@ -27,6 +26,7 @@ from typing import Any
 import numpy as np
 
 from common import machine_facts, markdown_table
+from runner import CsvTable, optional_float
 
 HERE = Path(__file__).parent
 TASK = "metaworld/drawer-open-v3"
@@ -61,7 +61,7 @@ def run_one(z: int, mode: str, threads: int, work: Path) -> dict[str, Any]:
     from rewardprop.data.io import read_dataset, write_dataset
     from rewardprop.data.mask import mask_rewards, score_rewards
     from rewardprop.errors import DegenerateInputWarning
-    from rewardprop.propagator import RewardPropagator
+    from rewardprop.study import fit_scored
     from rewardprop.threads import set_threads
 
     set_threads(threads)
@@ -95,7 +95,8 @@ def run_one(z: int, mode: str, threads: int, work: Path) -> dict[str, Any]:
         warnings.simplefilter("ignore", DegenerateInputWarning)
         # exact mode: one held-out fold, since each fold is another dense O(Z^3) solve
         params = {"exact": True, "validation_folds": 1} if mode == "exact" else {}
-        model = RewardPropagator(random_state=0, **params).fit(data)  # type: ignore[arg-type]
+        # scored below, after the write: the truth is not held in memory during the fit
+        model = fit_scored(data, None, "train", 0, params).model
     t0 = time.perf_counter()
     write_dataset(model.transform(data), work / f"out_{z}_{mode}.npz")
     write_s = time.perf_counter() - t0
@@ -144,7 +145,7 @@ def main() -> None:
     args = ap.parse_args()
     if args.report_only:
         out = HERE / "results"
-        write_report(_read_rows(out / "scale.csv"), args, out)
+        write_report(results_table(out / "scale.csv").read(), args, out)
         return
     work = HERE / "data" / "scale_work"
     work.mkdir(parents=True, exist_ok=True)
@@ -155,7 +156,8 @@ def main() -> None:
     make_pool()
     out = HERE / "results"
     # rows of sizes not asked for this time are kept, so sizes can be (re)run one by one
-    rows = [r for r in _read_rows(out / "scale.csv") if r["Z"] not in args.sizes]
+    table = results_table(out / "scale.csv")
+    rows = [r for r in table.read() if r["Z"] not in args.sizes]
     for z in args.sizes:
         for mode in ("default", "exact"):
             if mode == "exact" and z > args.exact_max:
@@ -176,30 +178,41 @@ def main() -> None:
                 flush=True,
             )
     rows.sort(key=lambda r: (r["Z"], r["mode"]))
-    out.mkdir(exist_ok=True)
-    with (out / "scale.csv").open("w", newline="") as fh:
-        w = csv.DictWriter(fh, fieldnames=list(rows[0]))
-        w.writeheader()
-        w.writerows(rows)
+    table.rewrite(rows)  # a re-measured size replaces its old rows, so the file is rewritten
     write_report(rows, args, out)
 
 
-def _read_rows(path: Path) -> list[dict[str, Any]]:
-    if not path.exists():
-        return []
-    rows: list[dict[str, Any]] = []
-    with path.open() as fh:
-        for r in csv.DictReader(fh):
-            row: dict[str, Any] = {}
-            for key, value in r.items():
-                if key in ("mode", "backend", "solver"):
-                    row[key] = value
-                elif key in ("Z", "n_iter"):
-                    row[key] = int(value)
-                else:
-                    row[key] = float(value) if value not in ("", "None") else None
-            rows.append(row)
-    return rows
+#: the columns of scale.csv, in the order :func:`run_one` makes them
+COLUMNS = (
+    "Z",
+    "mode",
+    "load_s",
+    "standardise_s",
+    "fit_search_s",
+    "fit_s",
+    "graph_search_s",
+    "graph_s",
+    "validate_s",
+    "solve_s",
+    "write_s",
+    "total_s",
+    "peak_rss_gib",
+    "mse_hidden",
+    "mse_held_out",
+    "recall",
+    "backend",
+    "solver",
+    "n_iter",
+    "residual",
+)
+
+
+def results_table(path: Path) -> CsvTable:
+    """scale.csv: text for the names, integers for Z and n_iter, floats (or None) else."""
+    text = ("mode", "backend", "solver")
+    types: dict[str, Any] = {c: optional_float for c in COLUMNS if c not in text}
+    types.update(Z=int, n_iter=int)
+    return CsvTable(path, COLUMNS, types=types)
 
 
 def exponent(rows: list[dict[str, Any]], key: str) -> float:
@@ -239,27 +252,7 @@ def write_report(rows: list[dict[str, Any]], args: argparse.Namespace, out: Path
         ax.legend(fontsize=8)
     fig.tight_layout()
     fig.savefig(out / "scale.png", dpi=110)
-    cols = [
-        "Z",
-        "mode",
-        "load_s",
-        "standardise_s",
-        "fit_search_s",
-        "fit_s",
-        "graph_search_s",
-        "graph_s",
-        "validate_s",
-        "solve_s",
-        "write_s",
-        "total_s",
-        "peak_rss_gib",
-        "mse_hidden",
-        "mse_held_out",
-        "recall",
-        "backend",
-        "solver",
-        "n_iter",
-    ]
+    cols = [c for c in COLUMNS if c != "residual"]
     lines = [
         "# Scale: cost against Z",
         "",

@@ -36,37 +36,27 @@ class Run:
 
 
 def run_one(run: Run, threads: int = 1) -> dict[str, Any]:
-    """Do one run in this process; returns its summary row."""
+    """Do one run in this process; returns its summary row (``seconds``: read to write)."""
     import time
 
-    from rewardprop.baselines import make_method
     from rewardprop.data.io import read_dataset, write_dataset
-    from rewardprop.data.mask import mask_rewards, score_rewards
+    from rewardprop.study import masked_run
     from rewardprop.threads import set_threads
 
     set_threads(threads)
     start = time.perf_counter()
-    data = read_dataset(run.source)
-    truth = None
-    if run.ratio is not None:
-        data, truth = mask_rewards(data, run.ratio, seed=run.seed)
-    model = make_method(run.method, random_state=run.seed, **run.params)
-    model.fit(data)
-    write_dataset(model.transform(data), run.target)
-    row: dict[str, Any] = {
+    result = masked_run(read_dataset(run.source), run.method, run.ratio, run.seed, run.params)
+    write_dataset(result.model.transform(result.masked), run.target)
+    return {
         **{k: v for k, v in asdict(run).items() if k != "params"},
         "params": dict(run.params),
-        "n": len(data),
-        "n_labelled": int(data.labelled_mask.sum()),
-        "heldout_mse": float(model.validation_["mse"]),
-        "mse": float("nan"),
-        "pearson": float("nan"),
+        "n": len(result.masked),
+        "n_labelled": result.n_labelled,
+        "heldout_mse": result.heldout_mse,
+        "mse": result.mse,
+        "pearson": result.pearson,
         "seconds": time.perf_counter() - start,
     }
-    if truth is not None:
-        score = score_rewards(model.transduction_, truth)
-        row["mse"], row["pearson"] = score["mse"], score["pearson"]
-    return row
 
 
 def mask_runs(
