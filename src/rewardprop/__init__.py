@@ -17,7 +17,10 @@ if TYPE_CHECKING:
     from rewardprop.propagator import RewardPropagator
 
 __version__ = "0.1.0"
-__all__ = ["FactorSpec", "RewardPropagator", "Transitions", "__version__"]
+#: the reward-inference method recommended by default (a name for ``make_method``): TRAIN,
+#: the MLP and Phi_GCN combined per dataset by out-of-fold error (``rewardprop.ensemble``)
+DEFAULT_METHOD = "stack"
+__all__ = ["DEFAULT_METHOD", "FactorSpec", "RewardPropagator", "Transitions", "__version__"]
 
 _LAZY = {
     "Transitions": "rewardprop.data.transitions",

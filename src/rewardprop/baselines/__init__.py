@@ -14,7 +14,7 @@ from rewardprop.baselines.semi import TGR, GaussianLP, PhiGCN
 from rewardprop.baselines.simple import MLPRewards, ZeroFill
 from rewardprop.errors import InputError
 
-METHODS = ("train", "knn", "mlp", "gaussian_lp", "zero", "tgr", "phi_gcn")
+METHODS = ("train", "knn", "mlp", "gaussian_lp", "zero", "tgr", "phi_gcn", "stack")
 _BASELINES: dict[str, type[BaselineModel]] = {
     "knn": KNNRewards,
     "mlp": MLPRewards,
@@ -26,11 +26,23 @@ _BASELINES: dict[str, type[BaselineModel]] = {
 
 
 def make_method(name: str, random_state: int = 0, **params: Any) -> Any:
-    """A reward-inference estimator by name (``train`` is :class:`RewardPropagator`)."""
+    """A reward-inference estimator by name (``train`` is :class:`RewardPropagator`,
+    ``stack`` is :class:`rewardprop.ensemble.StackedRewards`)."""
     if name == "train":
         from rewardprop.propagator import RewardPropagator
 
         return RewardPropagator(random_state=random_state, **params)
+    if name == "stack":
+        from rewardprop.ensemble import StackedRewards
+
+        unknown = sorted(set(params) - set(StackedRewards.param_names()))
+        if unknown:
+            raise InputError(
+                unknown[0],
+                f"is not a parameter of {name}",
+                f"use one of {StackedRewards.param_names()}",
+            )
+        return StackedRewards(random_state=random_state, **params)
     if name not in _BASELINES:
         raise InputError("method", f"unknown method {name!r}", f"use one of {METHODS}")
     cls = _BASELINES[name]

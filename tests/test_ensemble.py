@@ -1,0 +1,231 @@
+"""The stacked default method: the contract, honest nested folds, degradation, the CLI."""
+
+from __future__ import annotations
+
+import json
+import warnings
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pytest
+from typer.testing import CliRunner
+
+import rewardprop
+from helpers import smooth_dataset
+from rewardprop import ensemble
+from rewardprop.baselines import METHODS, make_method
+from rewardprop.baselines.nets import MLPConfig
+from rewardprop.data.transitions import Transitions
+from rewardprop.ensemble import STACK, STACK_GRAPH, StackedRewards
+from rewardprop.errors import InputError
+
+#: small members so each fit takes about a second on the test fixtures
+FAST: dict[str, dict[str, Any]] = {
+    "train": {"k": 8},
+    "mlp": {"config": MLPConfig(hidden=32, epochs=30, patience=5)},
+    "phi_gcn": {"epochs": 60},
+}
+
+
+def fast(**params: Any) -> StackedRewards:
+    return StackedRewards(member_params=FAST, **params)
+
+
+@pytest.fixture(scope="module")
+def data() -> tuple[Transitions, np.ndarray]:
+    return smooth_dataset(n=240, label_ratio=0.3, seed=4)
+
+
+@pytest.fixture(scope="module")
+def fitted(data: tuple[Transitions, np.ndarray]) -> StackedRewards:
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        return fast(random_state=1).fit(data[0])
+
+
+def test_default_method_is_registered() -> None:
+    assert rewardprop.DEFAULT_METHOD == "stack"
+    assert "stack" in METHODS
+    est = make_method("stack", random_state=5, validation_fraction=0.1, n_folds=4)
+    assert isinstance(est, StackedRewards)
+    assert (est.random_state, est.validation_fraction, est.n_folds) == (5, 0.1, 4)
+    with pytest.raises(InputError) as info:
+        make_method("stack", k=3)
+    assert info.value.field == "k"
+
+
+def test_given_rewards_bit_for_bit_and_range(
+    data: tuple[Transitions, np.ndarray], fitted: StackedRewards
+) -> None:
+    t, true = data
+    lab = t.labelled_mask
+    out = fitted.transduction_
+    np.testing.assert_array_equal(out[lab], np.asarray(t.rewards)[lab])
+    given = np.asarray(t.rewards)[lab]
+    assert np.all(np.isfinite(out))
+    assert out[~lab].min() >= given.min() and out[~lab].max() <= given.max()
+    np.testing.assert_array_equal(fitted.transform(t).rewards, out)
+    np.testing.assert_array_equal(fitted.labelled_, lab)
+    # better than the mean of the given rewards, by far
+    assert np.mean((out[~lab] - true[~lab]) ** 2) < 0.5 * np.var(true[~lab])
+
+
+def test_choice_weights_and_estimate_are_reported(fitted: StackedRewards) -> None:
+    candidates = {"train", "mlp", "phi_gcn", STACK, STACK_GRAPH}
+    assert set(fitted.cv_mse_) == candidates
+    assert fitted.chosen_ == min(fitted.cv_mse_, key=fitted.cv_mse_.__getitem__)
+    if fitted.chosen_ in (STACK, STACK_GRAPH):
+        assert set(fitted.weights_) == {"train", "mlp", "phi_gcn", "intercept"}
+        assert all(fitted.weights_[m] >= 0 for m in ("train", "mlp", "phi_gcn"))
+    v = fitted.validation_
+    assert v["n"] == int(fitted.labelled_.sum()) and v["folds"] == 3
+    assert np.isfinite(v["mse"]) and v["mse"] > 0 and -1 <= v["pearson"] <= 1
+    d = fitted.diagnostics_
+    assert d["fits"] == 9 and d["n_folds"] == 3 and "degraded" not in d
+    assert {"fit train", "fit mlp", "fit phi_gcn", "combine", "total"} <= set(d["seconds"])
+    json.dumps({k: v for k, v in d.items() if k != "outer_folds"})
+
+
+def test_held_out_folds_never_score_labels_used_to_fit_or_weight(
+    data: tuple[Transitions, np.ndarray], monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """Instrument every member fit: the predictions that score fold o come from fits that
+    saw none of fold o's rewards, and fold o's choice and weights come from the other folds."""
+    t, _ = data
+    fits: list[tuple[str, np.ndarray]] = []
+    real = ensemble.make_method
+
+    def spy(name: str, **params: Any) -> Any:
+        est = real(name, **params)
+        fit = est.fit
+
+        def recording_fit(tk: Transitions) -> Any:
+            fits.append((name, np.array(tk.labelled_mask)))
+            # the hidden fold's rewards are not even in the record a member sees
+            assert np.all(np.isnan(np.asarray(tk.rewards)[~tk.labelled_mask]))
+            return fit(tk)
+
+        est.fit = recording_fit
+        return est
+
+    monkeypatch.setattr(ensemble, "make_method", spy)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        est = fast(random_state=2).fit(t)
+    lab_idx = np.flatnonzero(t.labelled_mask)
+    folds = est.folds_
+    assert len(folds) == 3
+    np.testing.assert_array_equal(np.sort(np.concatenate(folds)), lab_idx)  # a partition
+    members = est.diagnostics_["members"]
+    assert len(fits) == 3 * len(members)
+    for k, fold in enumerate(folds):
+        # fold k's out-of-fold predictions: the k-th fit of every member
+        for name, seen in fits[k * len(members) : (k + 1) * len(members)]:
+            assert not seen[fold].any(), f"{name} saw the fold it predicts"
+            others = np.setdiff1d(lab_idx, fold)
+            assert seen[others].all()
+    for m, per_fold in enumerate(est.member_labels_seen_):
+        for k, seen_idx in enumerate(per_fold):
+            assert np.intersect1d(seen_idx, folds[k]).size == 0, members[m]
+    outer = est.diagnostics_["outer_folds"]
+    assert [o["fold"] for o in outer] == [0, 1, 2]
+    for o in outer:
+        weighted = o["weighted_on"]
+        assert np.intersect1d(weighted, folds[o["fold"]]).size == 0
+        np.testing.assert_array_equal(np.sort(weighted), np.setdiff1d(lab_idx, folds[o["fold"]]))
+        assert set(o["inner_mse"]) == set(est.cv_mse_)
+
+
+def test_nested_estimate_differs_from_the_choice_error_when_choices_differ(
+    fitted: StackedRewards,
+) -> None:
+    # the nested estimate is at least the error of the best candidate chosen on every fold
+    # (choosing on the scored labels themselves can only look better)
+    assert fitted.validation_["mse"] >= min(fitted.cv_mse_.values()) - 1e-12
+
+
+def test_seeds_reproduce(data: tuple[Transitions, np.ndarray], fitted: StackedRewards) -> None:
+    t, _ = data
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        again = fast(random_state=1).fit(t)
+    np.testing.assert_array_equal(again.transduction_, fitted.transduction_)
+    assert again.validation_ == fitted.validation_
+    for a, b in zip(again.folds_, fitted.folds_, strict=True):
+        np.testing.assert_array_equal(a, b)
+
+
+@pytest.mark.parametrize(
+    ("params", "field"),
+    [
+        ({"members": ("train", "magic")}, "members"),
+        ({"members": ()}, "members"),
+        ({"members": "train"}, "members"),
+        ({"members": ("mlp", "mlp")}, "members"),
+        ({"members": ("stack",)}, "members"),
+        ({"n_folds": 2}, "n_folds"),
+        ({"n_folds": 3.0}, "n_folds"),
+        ({"graph_residuals": 1}, "graph_residuals"),
+        ({"max_transitions": 0}, "max_transitions"),
+        ({"member_params": {"mlp": 3}}, "member_params"),
+        ({"validation_fraction": 1.0}, "validation_fraction"),
+        ({"random_state": -1}, "random_state"),
+    ],
+)
+def test_bad_params_are_named(params: dict[str, Any], field: str) -> None:
+    t, _ = smooth_dataset(n=60, seed=1)
+    with pytest.raises(InputError) as info:
+        StackedRewards(**params).fit(t)
+    assert info.value.field == field
+
+
+def test_without_train_there_is_no_graph_candidate() -> None:
+    t, _ = smooth_dataset(n=200, label_ratio=0.3, seed=5)
+    est = StackedRewards(members=("knn", "mlp"), member_params=FAST).fit(t)
+    assert set(est.cv_mse_) == {"knn", "mlp", STACK}
+    assert "stack_graph" in est.diagnostics_
+    lab = t.labelled_mask
+    np.testing.assert_array_equal(est.transduction_[lab], np.asarray(t.rewards)[lab])
+
+
+def test_degrades_with_a_warning_and_a_record() -> None:
+    t, _ = smooth_dataset(n=200, label_ratio=0.3, seed=6)
+    with pytest.warns(UserWarning, match="stack degraded.*max_transitions=100"):
+        est = fast(max_transitions=100).fit(t)
+    assert est.chosen_ == "train" and "max_transitions" in est.diagnostics_["degraded"]
+    assert est.validation_["n"] > 0  # the member's own held-out estimate
+    few, _ = smooth_dataset(n=200, label_ratio=0.05, seed=6)
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        est = fast().fit(few)
+    assert any("stack degraded: only" in str(w.message) for w in caught)
+    assert est.chosen_ == "train" and "given rewards" in est.diagnostics_["degraded"]
+    lab = few.labelled_mask
+    np.testing.assert_array_equal(est.transduction_[lab], np.asarray(few.rewards)[lab])
+
+
+def test_transform_refuses_another_dataset(fitted: StackedRewards) -> None:
+    other, _ = smooth_dataset(n=240, label_ratio=0.3, seed=99)
+    with pytest.raises(InputError):
+        fitted.transform(other)
+
+
+def test_cli_end_to_end(tmp_path: Path, dataset: Path) -> None:
+    from rewardprop.cli import app
+
+    runner = CliRunner()
+    masked, truth, out, rep = (tmp_path / n for n in ("m.npz", "t.npz", "o.npz", "r.json"))
+    args = ["mask", str(dataset), str(masked), "--ratio", "0.3", "--truth", str(truth)]
+    assert runner.invoke(app, args).exit_code == 0
+    res = runner.invoke(
+        app, ["infer", str(masked), str(out), "--method", "stack", "--report", str(rep)]
+    )
+    assert res.exit_code == 0, res.output
+    report = json.loads(rep.read_text())
+    assert report["method"] == "StackedRewards"
+    assert report["validation"]["n"] == 90 and report["validation"]["folds"] == 3
+    res = runner.invoke(app, ["score", str(out), str(truth), "--json"])
+    assert res.exit_code == 0, res.output
+    scores = json.loads(res.output)
+    assert scores["mse"] < scores["true_variance"]
