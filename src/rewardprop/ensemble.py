@@ -22,8 +22,14 @@ from the other folds alone (by the same cross-validation among them) and scored 
 whose predictions come from member fits that never saw fold o's rewards. ``validation_``
 pools those scores over every given reward.
 
-Cost: (K fits of every member) + K^2 + 2K sparse solves. With the default K = 3 and three
-members that is about 25 s at 10,000 transitions on a 2-core machine at one thread. Beyond
+TRAIN's OOF predictions are refined cheaply: each fold's graph (learned without the fold) is
+solved ``train_subfolds`` times, each time with one part of the fold hidden and the rest of
+the given rewards known, so they see nearly the label density of the final solve; no
+prediction ever uses its own label.
+
+Cost: K fits of every member, and K * train_subfolds + K^2 + 2K sparse solves. With the
+defaults (K = 3, three members) about 17-30 s at 10,000 transitions on a 2-core machine at
+one thread (Phi_GCN's fits take about 40 % of it). Beyond
 ``max_transitions`` (or with fewer than ``MIN_LABELS`` given rewards) the first member is
 fitted alone with its own held-out estimate, with a warning and a ``diagnostics_["degraded"]``
 entry that says so.
@@ -108,6 +114,11 @@ class StackedRewards(Estimator):
     graph_residuals : bool, default True
         Whether the ``stack_graph`` candidate (the stack plus its residuals propagated on
         TRAIN's graph) competes.
+    train_subfolds : int, default 3
+        TRAIN's out-of-fold predictions: each fold's graph (learned without the fold) is
+        solved this many times, each time with one part of the fold hidden and every other
+        given reward known, so its OOF predictions see nearly the label density of the
+        final solve (1 = the fold fit's own answer, with the whole fold hidden).
     max_transitions : int or None, default 50000
         Above this many transitions only the first member is fitted (with its own held-out
         estimate), with a warning; None never degrades.
@@ -136,6 +147,7 @@ class StackedRewards(Estimator):
         "members": [Check(_check_members, "a non-empty tuple of distinct names from METHODS")],
         "n_folds": positive_int(3),
         "graph_residuals": [BOOL],
+        "train_subfolds": positive_int(1),
         "max_transitions": [NONE, *positive_int(1)],
         "member_params": [
             NONE,
@@ -150,6 +162,7 @@ class StackedRewards(Estimator):
         members: Sequence[str] = DEFAULT_MEMBERS,
         n_folds: int = 3,
         graph_residuals: bool = True,
+        train_subfolds: int = 3,
         max_transitions: int | None = MAX_TRANSITIONS,
         member_params: dict[str, dict[str, Any]] | None = None,
         validation_fraction: float = 0.2,
@@ -158,6 +171,7 @@ class StackedRewards(Estimator):
         self.members = members
         self.n_folds = n_folds
         self.graph_residuals = graph_residuals
+        self.train_subfolds = train_subfolds
         self.max_transitions = max_transitions
         self.member_params = member_params
         self.validation_fraction = validation_fraction
@@ -230,6 +244,7 @@ class StackedRewards(Estimator):
         graphs: list[Any] = []  # TRAIN's graph and answer of each fold fit
         answers: list[F64] = []
         seen: list[list[IntArray]] = [[] for _ in members]
+        self._n_subfold_solves = 0
         seconds = self.diagnostics_["seconds"]
         caught: list[warnings.WarningMessage] = []
         for fold in folds:
@@ -251,8 +266,11 @@ class StackedRewards(Estimator):
                 oof[m, fold] = values[fold]
                 bag[m, ~lab] += values[~lab] / K
                 if name == "train":
-                    graphs.append(getattr(est, "graph_", None))
+                    graph = getattr(est, "graph_", None)
+                    graphs.append(graph)
                     answers.append(values)
+                    if graph is not None and self.train_subfolds > 1:
+                        oof[m, fold] = self._subfold_oof(graph, lab, rewards, fold, values, rng)
         self.member_labels_seen_ = seen
         self._rewarn(caught)
 
@@ -315,7 +333,8 @@ class StackedRewards(Estimator):
         self.diagnostics_.update(
             n_folds=K,
             fits=K * M,
-            solves=combiner.n_solves,
+            solves=combiner.n_solves + self._n_subfold_solves,
+            train_subfolds=self.train_subfolds,
             chosen=chosen,
             cv_mse=self.cv_mse_,
             member_oof_mse={
@@ -333,6 +352,31 @@ class StackedRewards(Estimator):
             w, _ = combiner.weights(list(range(len(combiner.folds))))
             return bool(w[members.index(name)] > 0)
         return False
+
+    def _subfold_oof(
+        self,
+        graph: Any,
+        lab: BoolArray,
+        rewards: F64,
+        fold: IntArray,
+        fallback: F64,
+        rng: np.random.Generator,
+    ) -> F64:
+        """TRAIN's out-of-fold predictions at ``fold`` with every other given reward known:
+        the graph's weights were learned without the fold, and each part of the fold is
+        solved for with the fold's other parts given (cheap, and close to the density of the
+        final solve, where every given reward is known; the other members' folds cost a fit)."""
+        from rewardprop.solve import harmonic_solve
+
+        out = np.empty(fold.size)
+        parts = np.array_split(rng.permutation(fold.size), self.train_subfolds)
+        for part in parts:
+            known = lab.copy()
+            known[fold[part]] = False
+            res = harmonic_solve(graph, known, rewards, fallback=fallback, x0=fallback)
+            out[part] = res.values[fold[part]]
+            self._n_subfold_solves += 1
+        return out
 
     def _fit_alone(
         self, t: Transitions, name: str, seed: int, reason: str, started: float

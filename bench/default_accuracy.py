@@ -1,0 +1,106 @@
+"""The default method (``rewardprop.DEFAULT_METHOD``, the stack) on the accuracy study's tasks.
+
+Same datasets, masks and scoring as ``reward_accuracy.py`` (``common.study_dataset`` and
+``rewardprop.study.masked_run``), so each row compares with that study's row of the same task,
+ratio and seed. Resumable: each finished row is appended to ``results/default_accuracy.csv``
+at once, and a rerun skips the rows already there.
+
+    .venv/bin/python bench/default_accuracy.py              # 15 tasks x 10 % x 3 masks
+    .venv/bin/python bench/default_accuracy.py --tasks metaworld/reach-v3 --ratios 0.01 0.05
+"""
+
+from __future__ import annotations
+
+import argparse
+import warnings
+from pathlib import Path
+from typing import Any
+
+from common import study_dataset
+from reward_accuracy import TASKS, TRANSITIONS
+from runner import CsvTable, run_jobs
+
+RESULTS = Path(__file__).parent / "results"
+CSV = RESULTS / "default_accuracy.csv"
+COLUMNS = (
+    "task",
+    "method",
+    "label_ratio",
+    "seed",
+    "mse",
+    "pearson",
+    "heldout_mse",
+    "seconds",
+    "chosen",
+    "outer_choices",
+)
+
+Job = tuple[str, str, float, int]
+
+
+def key(row: Any) -> tuple[str, str, float, int]:
+    return (row["task"], row["method"], float(row["label_ratio"]), int(row["seed"]))
+
+
+def work(job: Job) -> dict[str, Any]:
+    from rewardprop.study import masked_run
+    from rewardprop.threads import limited_threads
+
+    task, method, ratio, seed = job
+    data = study_dataset(task, TRANSITIONS)
+    with warnings.catch_warnings(), limited_threads():
+        warnings.simplefilter("ignore")
+        run = masked_run(data, method, ratio, seed)
+    model = run.model
+    outer = model.diagnostics_.get("outer_folds", []) if hasattr(model, "diagnostics_") else []
+    return {
+        "task": task,
+        "method": method,
+        "label_ratio": ratio,
+        "seed": seed,
+        "mse": run.mse,
+        "pearson": run.pearson,
+        "heldout_mse": run.heldout_mse,
+        "seconds": run.seconds,
+        "chosen": getattr(model, "chosen_", ""),
+        "outer_choices": " ".join(o["chosen"] for o in outer),
+    }
+
+
+def main() -> None:
+    from rewardprop import DEFAULT_METHOD
+
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--tasks", nargs="+", default=list(TASKS))
+    ap.add_argument("--ratios", nargs="+", type=float, default=[0.1])
+    ap.add_argument("--seeds", nargs="+", type=int, default=[0, 1, 2])
+    ap.add_argument("--methods", nargs="+", default=[DEFAULT_METHOD])
+    ap.add_argument("--workers", type=int, default=1)
+    args = ap.parse_args()
+    table = CsvTable(CSV, COLUMNS, key=key)
+    done = table.finished_keys()
+    jobs: list[Job] = [
+        (task, method, ratio, seed)
+        for ratio in args.ratios
+        for seed in args.seeds
+        for task in args.tasks
+        for method in args.methods
+        if (task, method, ratio, seed) not in done
+    ]
+    for task in args.tasks:  # generate the datasets once, before the workers fork
+        study_dataset(task, TRANSITIONS)
+
+    def finished(job: Job, row: dict[str, Any]) -> None:
+        table.append(row)
+        print(
+            f"{row['task']} {row['method']} r={row['label_ratio']:g} seed {row['seed']}: "
+            f"MSE {row['mse']:.4g} (held-out {row['heldout_mse']:.4g}) chose {row['chosen']} "
+            f"in {row['seconds']:.1f} s",
+            flush=True,
+        )
+
+    run_jobs(jobs, work, finished, workers=args.workers)
+
+
+if __name__ == "__main__":
+    main()
