@@ -229,3 +229,22 @@ def test_cli_end_to_end(tmp_path: Path, dataset: Path) -> None:
     assert res.exit_code == 0, res.output
     scores = json.loads(res.output)
     assert scores["mse"] < scores["true_variance"]
+
+
+def test_no_out_of_fold_prediction_depends_on_its_own_reward(
+    data: tuple[Transitions, np.ndarray], fitted: StackedRewards
+) -> None:
+    """Change one given reward and refit: every member's out-of-fold prediction of it (TRAIN's
+    sub-fold solves included) stays the same to the last bit."""
+    t, _ = data
+    lab_idx = np.flatnonzero(t.labelled_mask)
+    pos = 7
+    rewards = np.array(t.rewards)
+    rewards[lab_idx[pos]] += 0.5
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        moved = fast(random_state=1).fit(t.with_rewards(rewards, labelled=t.labelled_mask))
+    for a, b in zip(moved.folds_, fitted.folds_, strict=True):
+        np.testing.assert_array_equal(a, b)
+    np.testing.assert_array_equal(moved.oof_[:, pos], fitted.oof_[:, pos])
+    assert not np.array_equal(moved.oof_, fitted.oof_)  # the others did see it

@@ -139,6 +139,9 @@ class StackedRewards(Estimator):
     weights_ : member name to stacking weight, and ``"intercept"`` (for a stack)
     cv_mse_ : candidate to its K-fold cross-validated error on the given rewards
     folds_ : list of K arrays of the given rewards' indices, one per fold
+    oof_ : (members, given rewards) each member's out-of-fold prediction of each given reward
+        (in the order of the given rewards' indices); none depends on its own reward
+    member_labels_seen_ : per member, per fold, the indices of the rewards its fit was given
     diagnostics_ : seconds per stage, fits and solves counted, each outer fold's choice, the
         members' warnings, and ``degraded`` when the stack was not run
     """
@@ -207,6 +210,8 @@ class StackedRewards(Estimator):
         self.cv_mse_: dict[str, float] = {}
         self.folds_: list[IntArray] = []
         members = tuple(self.members)
+        self.oof_: F64 = np.empty((len(members), 0))
+        self.member_labels_seen_: list[list[IntArray]] = []
         self.diagnostics_: dict[str, Any] = {"members": list(members), "seconds": {}}
         trivial = trivial_transduction(rewards, lab, stacklevel=4)
         if trivial is not None:
@@ -272,6 +277,7 @@ class StackedRewards(Estimator):
                     if graph is not None and self.train_subfolds > 1:
                         oof[m, fold] = self._subfold_oof(graph, lab, rewards, fold, values, rng)
         self.member_labels_seen_ = seen
+        self.oof_ = oof[:, lab]
         self._rewarn(caught)
 
         t0 = time.perf_counter()
