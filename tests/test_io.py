@@ -177,13 +177,11 @@ def test_mask_and_score(tmp_path: Path) -> None:
 def test_task_id_travels_with_the_file_for_the_preset(tmp_path: Path) -> None:
     from dataclasses import replace
 
-    from rewardprop.propagator import _preset_hint
-
     t = read_dataset(_npz(tmp_path))
     tagged = replace(t, metadata={"task": "dmc/walker-walk"})
     for name in ("a.npz", "a.h5"):
         write_dataset(tagged, tmp_path / name)
-        assert _preset_hint(read_dataset(tmp_path / name)) == "dmc/walker-walk"
+        assert read_dataset(tmp_path / name).task == "dmc/walker-walk"
 
 
 def _is_mapped(arr: np.ndarray) -> bool:

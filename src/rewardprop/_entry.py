@@ -12,5 +12,7 @@ def main() -> None:
 
         run()
     except KeyboardInterrupt:
-        sys.stderr.write("interrupted\n")
+        err = sys.__stderr__ or sys.stderr
+        err.write("interrupted\n")
+        err.flush()
         sys.exit(130)

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import sys
 import time
 import warnings
 from collections.abc import Callable, Iterator
@@ -135,10 +136,25 @@ def _command(fn: Callable[..., None]) -> Callable[..., None]:
         except OSError as exc:
             _fail(os_error(exc, _os_field(exc)))
         except KeyboardInterrupt:
-            console.print("[bold red]interrupted[/]: no output of this run was written")
+            # the process's own stderr: an interrupt inside rich's Live start-up leaves
+            # sys.stderr redirected into the display, which would swallow this line
+            _say_interrupted()
             raise typer.Exit(code=130) from None
 
     return wrapper
+
+
+_INTERRUPTED = {"said": False}
+
+
+def _say_interrupted() -> None:
+    # the process's own stderr: an interrupt inside rich's Live start-up leaves sys.stderr
+    # redirected into the display, which would swallow this line
+    if not _INTERRUPTED["said"]:
+        _INTERRUPTED["said"] = True
+        err = sys.__stderr__ or sys.stderr
+        err.write("\ninterrupted: no output of this run was written\n")
+        err.flush()
 
 
 def _check_paths(inputs: dict[str, Any], outputs: dict[str, Any]) -> None:
@@ -291,7 +307,7 @@ def _report(
         "n_labelled": data.n_labelled,
         "n_inferred": len(data) - data.n_labelled,
         "params": params,
-        "validation": model.validation_,
+        "validation": dict(model.validation_),
         "factor_weights": getattr(model, "factor_weights_", {}),
         "n_iter": getattr(model, "n_iter_", None),
         "residual": getattr(model, "residual_", None),
@@ -641,4 +657,10 @@ def evaluate(
 
 def main() -> None:
     """Run the command line (the `rewardprop` script goes through `rewardprop._entry`)."""
-    app()
+    try:
+        app()
+    except SystemExit as exc:
+        # typer turns a Ctrl-C outside a command (while parsing) into a silent exit 130
+        if exc.code == 130:
+            _say_interrupted()
+        raise

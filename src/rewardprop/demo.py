@@ -96,7 +96,7 @@ def run_demo(
         "hidden": int(hidden.sum()),
         "episode_success_rate": _episode_success(data, success),
         "scores_on_hidden": scores,
-        "train_held_out_estimate": model.validation_,
+        "train_held_out_estimate": dict(model.validation_),
         "factor_weights": model.factor_weights_,
         "solver": model.solver_,
         "n_iter": model.n_iter_,

@@ -284,3 +284,52 @@ def check_same_data(est: Any, t: Any) -> None:
             "is not the dataset that was fitted (other actions, rewards or labels)",
             "fit on this dataset first (fit_transform), or use predict for new pairs",
         )
+
+
+def check_query(
+    observations: Any, actions: Any, obs_dim: int, act_dim: int
+) -> tuple[np.ndarray, np.ndarray]:
+    """Observations and actions of new pairs as 2-D arrays of the fitted widths, or an error
+    naming the array at fault."""
+    obs, act = np.asarray(observations), np.asarray(actions)
+    for name, arr, width in (("observations", obs, obs_dim), ("actions", act, act_dim)):
+        if arr.ndim != 2:
+            raise InputError(
+                name,
+                f"has shape {arr.shape}",
+                f"give a 2-D array (n, {width}); for one pair use {name}[None]",
+            )
+        if arr.shape[1] != width:
+            raise InputError(
+                name, f"has {arr.shape[1]} columns but the fit saw {width}", "give matching widths"
+            )
+    if obs.shape[0] != act.shape[0]:
+        raise InputError(
+            "actions",
+            f"has {act.shape[0]} rows but observations has {obs.shape[0]}",
+            "give one action per observation",
+        )
+    return obs, act
+
+
+def as_transitions(
+    X: Any,
+    actions: Any = None,
+    rewards: Any = None,
+    next_observations: Any = None,
+) -> Any:
+    """The record itself, or one built from observations, actions and rewards (NaN where
+    missing; one episode): the array form ``fit(observations, actions, rewards)``."""
+    from rewardprop.data.transitions import Transitions
+
+    if isinstance(X, Transitions):
+        return X
+    if actions is None or rewards is None:
+        raise InputError(
+            "actions" if actions is None else "rewards",
+            "is missing",
+            "call fit(transitions) or fit(observations, actions, rewards)",
+        )
+    n = np.asarray(X).shape[0] if np.asarray(X).ndim else 0
+    z = np.zeros(n, dtype=bool)
+    return Transitions(X, actions, rewards, z, z, next_observations=next_observations)

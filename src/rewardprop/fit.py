@@ -22,10 +22,12 @@ import numpy as np
 import numpy.typing as npt
 from scipy.optimize import minimize
 
+from rewardprop.errors import InputError
 from rewardprop.graph.edges import (
     Energy,
     MLPEnergy,
     edge_energies,
+    edge_weights,
     factor_sq_distances,
     linear_energy,
     row_chunks,
@@ -33,6 +35,7 @@ from rewardprop.graph.edges import (
     top_k_by_energy,
 )
 from rewardprop.graph.features import FeatureLayout
+from rewardprop.graph.model import EdgeModel, scale_columns
 from rewardprop.graph.neighbours import knn
 from rewardprop.seeding import make_rng
 
@@ -57,11 +60,37 @@ class FitResult:
     mlp: MLPEnergy | None = None
     search_seconds: float = 0.0
 
+    def diagnostics(self) -> dict[str, Any]:
+        """What the estimator reports of the fit (``diagnostics_``)."""
+        return {
+            "fit_history": self.history,
+            "fit_mean_max_weight": self.mean_max_weight,
+            "fit_val_mse_inductive": self.val_mse,
+            "fit_evaluations": self.n_evaluations,
+            "fit_search_seconds": self.search_seconds,
+        }
 
-def scale_columns(X: np.ndarray, theta: F64, owner: I64) -> npt.NDArray[np.float32]:
-    """Features multiplied by sqrt(theta) of their factor: squared L2 there is the energy."""
-    w = np.sqrt(np.maximum(theta, 0.0))[owner].astype(np.float32)
-    out: npt.NDArray[np.float32] = np.asarray(X, dtype=np.float32) * w
+
+def fixed_theta(fw: Any, names: list[str], layout: FeatureLayout) -> F64:
+    """Theta of the kept factors from fixed weights (by factor name, or one per factor)."""
+    if isinstance(fw, dict):
+        unknown = sorted(set(fw) - set(names))
+        if unknown:
+            raise InputError(
+                "factor_weights", f"unknown factor names {unknown}", f"use names from {names}"
+            )
+        full = np.array([float(fw.get(n, 0.0)) for n in names])
+    else:
+        full = np.asarray(fw, dtype=np.float64).reshape(-1)
+        if full.size != len(names):
+            raise InputError(
+                "factor_weights",
+                f"has {full.size} weights for {len(names)} factors",
+                "give one weight per factor",
+            )
+    if not np.all(np.isfinite(full)) or np.any(full < 0):
+        raise InputError("factor_weights", "has negative or non-finite values", "use >= 0")
+    out: F64 = full[layout.kept_factors]
     return out
 
 
@@ -135,36 +164,6 @@ class LeaveOneOut:
         return float(np.concatenate(vals).mean())
 
 
-def predict_from(
-    Xq: np.ndarray,
-    Xb: np.ndarray,
-    rb: F64,
-    layout: FeatureLayout,
-    p: float,
-    k: int,
-    energy: Energy,
-    theta: F64,
-    n_candidates: int,
-    backend: Any,
-    device: str,
-    seed: int,
-) -> F64:
-    """Inductive prediction: softmax-weighted mean of the k lowest-energy base points."""
-    kc = min(n_candidates, Xb.shape[0])
-    res = knn(
-        scale_columns(Xb, theta, layout.owner),
-        kc,
-        queries=scale_columns(Xq, theta, layout.owner),
-        backend=backend,
-        device=device,
-        seed=seed,
-    )
-    e = edge_energies(Xq, Xb, res.indices, layout.factor_starts, p, energy)
-    e, nb = top_k_by_energy(e, res.indices, min(k, kc))
-    out: F64 = np.einsum("ij,ij->i", softmax_neg(e), rb[nb])
-    return out
-
-
 def fit_linear(
     X_train: np.ndarray,
     r_train: F64,
@@ -220,9 +219,8 @@ def fit_linear(
     def validate(th: F64) -> float | None:
         if X_val is None or rv is None or len(rv) == 0:
             return None
-        pred = predict_from(
-            X_val, X_train, r, layout, p, k, linear_energy(th), th, n_cand, backend, device, seed
-        )
+        model = EdgeModel(layout, p, linear_energy(th), th, k, True, backend, device, seed)
+        pred = model.predict(X_val, X_train, r, k=k, n_candidates=n_cand)
         return float(np.mean((pred - rv) ** 2)) * sd * sd
 
     # (1)-(2): one global scale on a grid; the neighbour ranking does not depend on it
@@ -330,9 +328,8 @@ def fit_mlp(
     def val_mse() -> float | None:
         if X_val is None or rv is None or len(rv) == 0:
             return None
-        pred = predict_from(
-            X_val, X_train, r, layout, p, n_cand, mlp, theta, n_cand, backend, device, seed
-        )
+        model = EdgeModel(layout, p, mlp, theta, n_cand, False, backend, device, seed)
+        pred = model.predict(X_val, X_train, r, k=n_cand, n_candidates=n_cand)
         return float(np.mean((pred - rv) ** 2)) * sd * sd
 
     best_state = {k_: v.clone() for k_, v in mlp.net.state_dict().items()}
@@ -370,3 +367,47 @@ def fit_mlp(
 
 def _nan(x: float | None) -> float:
     return float("nan") if x is None else float(x)
+
+
+#: candidate global scales of the learned energy for the scale search
+SEARCH_SCALES = (0.001, 0.003, 0.01, 0.03, 0.1, 0.3, 1.0, 3.0, 10.0, 30.0, 100.0)
+#: the scale search ranks candidates; it needs no 1e-8 solve
+SCALE_SEARCH_TOL = 1e-5
+
+
+def search_scale(
+    energies: F64,
+    neighbours: I64,
+    lab: npt.NDArray[np.bool_],
+    val_idx: I64,
+    rewards: F64,
+    solve: Callable[[Any, npt.NDArray[np.bool_], float], Any],
+) -> tuple[float, list[dict[str, float]]]:
+    """The global scale c of the learned energy that best predicts the held-out labels on the
+    whole graph (unlabelled nodes included), and the search's history.
+
+    The fit scores theta by leave-one-out among labelled nodes only, whose neighbours are
+    about ``1/label_ratio`` times sparser than in the full graph, so its temperature can be
+    far off for the transductive solve. Scaling every energy by c keeps each node's neighbour
+    ranking, so only the softmax and the solve are redone per candidate: ``solve(W, mask, c)``
+    solves on ``W`` with the labels of ``mask`` (the fallback at scale c).
+    """
+    import warnings
+
+    from rewardprop.errors import DegenerateInputWarning
+
+    mask = lab.copy()
+    mask[val_idx] = False
+    history = []
+    best, best_mse = 1.0, np.inf
+    for c in SEARCH_SCALES:
+        with warnings.catch_warnings():
+            # unreachable nodes at a candidate scale are counted in the history instead
+            warnings.simplefilter("ignore", DegenerateInputWarning)
+            res = solve(edge_weights(energies * c, neighbours), mask, c)
+        mse = float(np.mean((res.values[val_idx] - rewards[val_idx]) ** 2))
+        history.append({"scale": c, "val_mse": mse, "n_unreachable": res.n_unreachable})
+        # once c = 1 (the fit's own scale) leads, a larger c must beat it by 1 % (noise)
+        if mse < best_mse * (0.99 if best == 1.0 and np.isfinite(best_mse) else 1.0):
+            best, best_mse = c, mse
+    return best, history

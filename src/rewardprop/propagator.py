@@ -27,7 +27,9 @@ from rewardprop.estimator import (
     Interval,
     Options,
     Types,
+    as_transitions,
     check_params,
+    check_query,
     check_same_data,
     fingerprint,
     positive_int,
@@ -36,46 +38,31 @@ from rewardprop.estimator import (
 )
 from rewardprop.factors import FactorSpec, parse_factor_spec
 from rewardprop.fit import (
+    SCALE_SEARCH_TOL,
+    SEARCH_SCALES,
     FitResult,
     fit_linear,
     fit_mlp,
+    fixed_theta,
     initial_theta,
-    predict_from,
-    scale_columns,
+    search_scale,
 )
-from rewardprop.graph.edges import (
-    Energy,
-    check_norm,
-    edge_energies,
-    linear_energy,
-    row_chunks,
-    scaled_energy,
-    softmax_neg,
-    top_k_by_energy,
-    with_episode_neighbours,
-)
+from rewardprop.graph.dense import DenseGraph, dense_weights
+from rewardprop.graph.edges import check_norm, edge_weights, linear_energy
 from rewardprop.graph.features import FeatureLayout, build_layout
-from rewardprop.graph.neighbours import BACKENDS, knn, resolve_device
-from rewardprop.metrics import pearson
-from rewardprop.seeding import make_rng
-from rewardprop.solve import SOLVERS, SolveResult, harmonic_solve
+from rewardprop.graph.model import EdgeModel
+from rewardprop.graph.neighbours import BACKENDS, resolve_device
+from rewardprop.solve import SOLVERS, SolveResult, SparseGraph
 from rewardprop.threads import limited_threads
+from rewardprop.validation import HeldOut, Validation, hold_out, solve_folds
 
 F64 = npt.NDArray[np.float64]
 BoolArray = npt.NDArray[np.bool_]
-#: fewest labels for which part is held out to estimate the accuracy
-MIN_LABELS_FOR_VALIDATION = 10
-#: folds are added until this many labels have been held out (or validation_folds is reached)
-MIN_HELD_OUT = 5_000
 #: candidate global scales of the learned energy for ``scale_search``
-SCALE_GRID = (0.001, 0.003, 0.01, 0.03, 0.1, 0.3, 1.0, 3.0, 10.0, 30.0, 100.0)
-#: the scale search ranks candidates; it needs no 1e-8 solve
-SCALE_SEARCH_TOL = 1e-5
+SCALE_GRID = SEARCH_SCALES
 #: the held-out folds estimate an MSE; a 1e-6 relative residual moves it by far less than
 #: its sampling error
 VALIDATION_TOL = 1e-6
-#: above this many nodes exact mode refuses (a dense Z x Z float64 matrix is 8 Z^2 bytes)
-EXACT_LIMIT = 40_000
 
 Progress = Callable[[str], None]
 
@@ -260,50 +247,29 @@ class RewardPropagator(Estimator):
         next_observations: np.ndarray | None = None,
     ) -> RewardPropagator:
         """Fit on a :class:`Transitions` record, or on observations, actions and rewards."""
-        with limited_threads():
-            return self._fit(X, actions, rewards, next_observations)
-
-    def _fit(
-        self,
-        X: Transitions | np.ndarray,
-        actions: np.ndarray | None,
-        rewards: np.ndarray | None,
-        next_observations: np.ndarray | None,
-    ) -> RewardPropagator:
         check_params(self)
-        if isinstance(X, Transitions):
-            t = X
-        else:
-            if actions is None or rewards is None:
-                raise InputError(
-                    "actions" if actions is None else "rewards",
-                    "is missing",
-                    "call fit(transitions) or fit(observations, actions, rewards)",
-                )
-            n = np.asarray(X).shape[0] if np.asarray(X).ndim else 0
-            z = np.zeros(n, dtype=bool)
-            t = Transitions(X, actions, rewards, z, z, next_observations=next_observations)
+        t = as_transitions(X, actions, rewards, next_observations)
+        with limited_threads():
+            return self._fit(t)
+
+    def _fit(self, t: Transitions) -> RewardPropagator:
         self.diagnostics_: dict[str, Any] = {}
-        device = resolve_device(self.device)
-        self._device = device
-        p = check_norm(self.norm)
+        self._device = resolve_device(self.device)
         Z = len(t)
         lab = t.labelled_mask.copy()
-        rewards_all = np.asarray(t.rewards, dtype=np.float64)
-        self.labelled_ = lab
-        self.n_samples_ = Z
+        rewards = np.asarray(t.rewards, dtype=np.float64)
+        self.labelled_, self.n_samples_ = lab, Z
         self.obs_dim_, self.act_dim_ = t.obs_dim, t.act_dim
         spec = parse_factor_spec(
             self.factors,
             t.obs_dim,
             t.act_dim,
             observation_fields=t.observation_fields,
-            preset_hint=_preset_hint(t),
+            preset_hint=t.task,
             next_observations=self.next_observations,
         )
         spec.validate(t.obs_dim, t.act_dim, t.next_observations is not None)
-        self.factor_spec_ = spec
-        self.factor_names_ = spec.names
+        self.factor_spec_, self.factor_names_ = spec, spec.names
         require_labels(lab)
         if Z < 2:
             raise InputError("observations", f"only {Z} transition", "give at least 2")
@@ -317,7 +283,7 @@ class RewardPropagator(Estimator):
             )
         self._defaults()
         self.fingerprint_ = fingerprint(t)
-        trivial = trivial_transduction(rewards_all, lab)
+        trivial = trivial_transduction(rewards, lab, stacklevel=4)
         if trivial is not None:
             self.transduction_ = trivial
             return self
@@ -325,25 +291,17 @@ class RewardPropagator(Estimator):
             layout = build_layout(spec, t.observations, t.actions, t.next_observations)
             X_all = layout.transform(t.observations, t.actions, t.next_observations)
         self.layout_ = layout
-        starts = range(0, Z, block)
         ids = t.episode_ids()
-        results: list[tuple[slice, _BlockResult]] = []
-        for a in starts:
+        results = []
+        for a in range(0, Z, block):
             sl = slice(a, min(Z, a + block))
-            results.append(
-                (
-                    sl,
-                    self._fit_block(
-                        X_all[sl], rewards_all[sl], lab[sl], layout, p, device, ids[sl]
-                    ),
-                )
-            )
-        self._collect(results, rewards_all, lab, layout, spec, X_all)
+            results.append((sl, self._fit_block(X_all[sl], rewards[sl], lab[sl], layout, ids[sl])))
+        self._collect(results, rewards, lab, layout, spec, X_all)
         return self
 
     def _defaults(self) -> None:
         self.factor_weights_: dict[str, float] = {n: float("nan") for n in self.factor_names_}
-        self.validation_ = {"mse": float("nan"), "pearson": float("nan"), "n": 0, "folds": 0}
+        self.validation_ = Validation()
         self.n_iter_ = 0
         self.residual_ = 0.0
         self.n_unreachable_ = 0
@@ -351,28 +309,60 @@ class RewardPropagator(Estimator):
         self.solver_ = "none"
 
     # ------------------------------------------------------------------------------------
-    def _fixed_theta(self, layout: FeatureLayout) -> F64:
-        names = self.factor_names_
-        fw = self.factor_weights
-        if isinstance(fw, dict):
-            unknown = sorted(set(fw) - set(names))
-            if unknown:
-                raise InputError(
-                    "factor_weights", f"unknown factor names {unknown}", f"use names from {names}"
-                )
-            full = np.array([float(fw.get(n, 0.0)) for n in names])
+    def _learn(
+        self, X: np.ndarray, rewards: F64, held: HeldOut, layout: FeatureLayout, p: float
+    ) -> tuple[EdgeModel, FitResult | None]:
+        """The edge model: fixed weights, or theta (and the MLP energy) fitted on the
+        training labels with early stopping on the held-out ones."""
+        seed = int(self.random_state or 0)
+        backend = "flat" if self.exact else self.neighbours
+        linear = self.f == "linear"
+        train, val = held.train, held.val
+        r_train = rewards[train]
+        fit: FitResult | None = None
+        if self.factor_weights is not None:
+            theta = fixed_theta(self.factor_weights, self.factor_names_, layout)
+            energy = linear_energy(theta)
+        elif train.size >= 3 and np.std(r_train) > 0:
+            with self._stage("fit"):
+                k_fit = train.size - 1 if self.exact else self.k
+                X_val, r_val = (X[val], rewards[val]) if held.n_val else (None, None)
+                fit = fit_linear(
+                    X[train], r_train, X_val, r_val, layout, p, k_fit,
+                    rounds=self.fit_rounds,
+                    max_queries=None if self.exact else self.max_train_queries,
+                    backend=backend, device=self._device, seed=seed, progress=self.progress,
+                )  # fmt: skip
+                if not linear:
+                    fit = fit_mlp(fit, X[train], r_train, X_val, r_val, layout, p, k_fit,
+                                  backend=backend, device=self._device, seed=seed)  # fmt: skip
+            theta, energy = fit.theta, fit.energy
         else:
-            full = np.asarray(fw, dtype=np.float64).reshape(-1)
-            if full.size != len(names):
-                raise InputError(
-                    "factor_weights",
-                    f"has {full.size} weights for {len(names)} factors",
-                    "give one weight per factor",
-                )
-        if not np.all(np.isfinite(full)) or np.any(full < 0):
-            raise InputError("factor_weights", "has negative or non-finite values", "use >= 0")
-        out: F64 = full[layout.kept_factors]
-        return out
+            warnings.warn(
+                "too few distinct training rewards to learn factor weights; using the "
+                "default length scales",
+                DegenerateInputWarning,
+                stacklevel=5,
+            )
+            theta = initial_theta(layout, p) * 100.0
+            energy = linear_energy(theta)
+        model = EdgeModel(layout, p, energy, theta, self.k, linear, backend, self._device, seed)
+        return model, fit
+
+    def _sparse(self, W: sp.csr_matrix) -> SparseGraph:
+        return SparseGraph(W, self.solver, self.tol, self._device)  # type: ignore[arg-type]
+
+    def _fallback(
+        self, model: EdgeModel, X: np.ndarray, rewards: F64
+    ) -> Callable[[BoolArray, BoolArray], F64]:
+        """Inductive prediction of unreachable ``nodes`` from the labelled nodes alone."""
+
+        def predict(lab: BoolArray, nodes: BoolArray) -> F64:
+            lab_idx = np.flatnonzero(lab)
+            k = min(self.k, lab_idx.size)
+            return model.predict(X[nodes], X[lab_idx], rewards[lab_idx], k=k)
+
+        return predict
 
     def _fit_block(
         self,
@@ -380,280 +370,56 @@ class RewardPropagator(Estimator):
         rewards: F64,
         lab: BoolArray,
         layout: FeatureLayout,
-        p: float,
-        device: str,
         episode_ids: np.ndarray,
     ) -> _BlockResult:
-        seed = int(self.random_state or 0)
-        rng = make_rng(self.random_state)
-        lab_idx = np.flatnonzero(lab)
-        n_lab = lab_idx.size
-        n_val = 0
-        if n_lab >= MIN_LABELS_FOR_VALIDATION and self.validation_fraction > 0:
-            n_val = max(1, round(self.validation_fraction * n_lab))
-        elif self.validation_fraction > 0:
-            warnings.warn(
-                f"only {n_lab} given rewards: too few to hold some out, so no accuracy "
-                "estimate is made",
-                DegenerateInputWarning,
-                stacklevel=3,
-            )
-        perm = rng.permutation(lab_idx)
-        val_idx = np.sort(perm[:n_val])
-        train_idx = np.sort(perm[n_val:])
-        r_train = rewards[train_idx]
-        exact = self.exact
-        fit: FitResult | None = None
-        if self.factor_weights is not None:
-            theta = self._fixed_theta(layout)
-            energy = linear_energy(theta)
-        elif train_idx.size >= 3 and np.std(r_train) > 0:
-            with self._stage("fit"):
-                k_fit = train_idx.size - 1 if exact else self.k
-                fit = fit_linear(
-                    X[train_idx],
-                    r_train,
-                    X[val_idx] if n_val else None,
-                    rewards[val_idx] if n_val else None,
-                    layout,
-                    p,
-                    k_fit,
-                    rounds=self.fit_rounds,
-                    max_queries=None if self.exact else self.max_train_queries,
-                    backend="flat" if exact else self.neighbours,
-                    device=device,
-                    seed=seed,
-                    progress=self.progress,
-                )
-                if self.f == "mlp":
-                    fit = fit_mlp(
-                        fit,
-                        X[train_idx],
-                        r_train,
-                        X[val_idx] if n_val else None,
-                        rewards[val_idx] if n_val else None,
-                        layout,
-                        p,
-                        k_fit,
-                        backend="flat" if exact else self.neighbours,
-                        device=device,
-                        seed=seed,
-                    )
-            theta, energy = fit.theta, fit.energy
-        else:
-            warnings.warn(
-                "too few distinct training rewards to learn factor weights; using the "
-                "default length scales",
-                DegenerateInputWarning,
-                stacklevel=3,
-            )
-            theta = initial_theta(layout, p) * 100.0
-            energy = linear_energy(theta)
+        held = hold_out(lab, self.validation_fraction, self.random_state, stacklevel=5)
+        model, fit = self._learn(X, rewards, held, layout, check_norm(self.norm))
+        parts = None
         with self._stage("graph"):
-            parts = self._graph(X, theta, energy, layout, p, device, seed, exact, episode_ids)
-            graph = parts if isinstance(parts, np.ndarray) else _edge_weights(*parts)
-
-        def fallback(mask: BoolArray, nodes: BoolArray) -> F64:
-            return self._fallback(X, rewards, mask, nodes, layout, p, energy, theta, device, seed)
-
-        scale = 1.0
-        searched = False  # whether fold 0 chose the scale (it then leaves the estimate)
-        if self.scale_search and n_val and not isinstance(parts, np.ndarray):
+            if self.exact:
+                self.diagnostics_["neighbour_backend"] = "dense"
+                graph: SparseGraph | DenseGraph = DenseGraph(dense_weights(model, X))
+            else:
+                with self._stage("neighbours"):
+                    e, nb, res = model.graph_edges(X, episode_ids if self.episode_edges else None)
+                self.diagnostics_["neighbour_backend"] = res.backend
+                self.diagnostics_["neighbour_recall"] = res.recall
+                parts = (e, nb)
+                graph = self._sparse(edge_weights(e, nb))
+        scale, searched = 1.0, False  # whether fold 0 chose the scale (it then leaves the estimate)
+        if self.scale_search and held.n_val and parts is not None:
             searched = True
             with self._stage("scale search"):
-                scale = self._search_scale(
-                    parts, lab, val_idx, rewards, X, layout, p, energy, theta, device, seed
-                )
+                scale, history = search_scale(
+                    *parts,
+                    lab,
+                    held.val,
+                    rewards,
+                    lambda W, mask, c: self._sparse(W).solve(
+                        mask, rewards, self._fallback(model.scaled(c), X, rewards),
+                        tol=SCALE_SEARCH_TOL,
+                    ),
+                )  # fmt: skip
+            self.diagnostics_["scale_search"] = history
             if scale != 1.0:
-                theta, energy = theta * scale, scaled_energy(energy, scale)
-                graph = _edge_weights(parts[0] * scale, parts[1])
+                model = model.scaled(scale)
+                graph = self._sparse(edge_weights(parts[0] * scale, parts[1]))
                 if fit is not None:
-                    fit = replace(fit, theta=theta, energy=energy)
+                    fit = replace(fit, theta=model.theta, energy=model.energy)
         self.diagnostics_["scale"] = scale
         del parts  # the candidate energies and indices: 16 bytes per edge, not needed again
-
+        fallback = self._fallback(model, X, rewards)
         with self._stage("solve"):
-            res = self._solve(graph, lab, rewards, fallback)
-        values = res.values
+            res_final = graph.solve(lab, rewards, fallback)
+        values = res_final.values
         values[lab] = rewards[lab]
-        val: dict[str, Any] = {"mse": float("nan"), "pearson": float("nan"), "n": 0}
-        if n_val:
-            # fold 0 is the fit's own hold-out; further folds of the same size come from the
-            # training labels (the fit saw them, but only through 1 of thousands of terms)
-            rest = perm[n_val:]
-            # more folds only while the held-out labels are too few for a stable estimate
-            n_folds = min(self.validation_folds, 1 + rest.size // n_val, -(-MIN_HELD_OUT // n_val))
-            folds = [val_idx] + [
-                np.sort(rest[i * n_val : (i + 1) * n_val]) for i in range(n_folds - 1)
-            ]
-            if searched:
-                # fold 0 chose the scale: estimate on the other folds when there are any
-                folds = folds[1:] or folds
-            preds, truths = [], []
-            with self._stage("validate"):
-                for fold in folds:
-                    mask = lab.copy()
-                    mask[fold] = False
-                    res_v = self._solve(
-                        graph, mask, rewards, fallback, x0=values, tol=max(self.tol, VALIDATION_TOL)
-                    )
-                    preds.append(res_v.values[fold])
-                    truths.append(rewards[fold])
-            pred, truth = np.concatenate(preds), np.concatenate(truths)
-            val = {
-                "mse": float(np.mean((pred - truth) ** 2)),
-                "pearson": pearson(pred, truth),
-                "n": int(pred.size),
-                "folds": len(folds),
-                "scale_fold_reused": bool(searched and len(folds) == 1 and n_folds == 1),
-                "pred": pred,
-                "truth": truth,
-            }
-        return _BlockResult(values, res, theta, fit, val, graph if sp.issparse(graph) else None)
-
-    def _graph(
-        self,
-        X: np.ndarray,
-        theta: F64,
-        energy: Energy,
-        layout: FeatureLayout,
-        p: float,
-        device: str,
-        seed: int,
-        exact: bool,
-        episode_ids: np.ndarray,
-    ) -> np.ndarray | tuple[F64, npt.NDArray[np.int64]]:
-        """The dense weights (exact mode) or each node's k edge energies and neighbours."""
-        Z = X.shape[0]
-        if exact:
-            if Z > EXACT_LIMIT:
-                raise InputError(
-                    "exact",
-                    f"exact mode builds a dense {Z} x {Z} matrix ({8 * Z * Z / 2**30:.1f} GiB)",
-                    f"use the default sparse mode, or slice_size <= {EXACT_LIMIT}",
-                )
-            self.diagnostics_["neighbour_backend"] = "dense"
-            linear = theta if self.f == "linear" else None
-            return dense_weights(X, layout, p, energy, linear_theta=linear)
-        linear_p2 = self.f == "linear" and p == 2.0
-        n_cand = min(self.k if linear_p2 else 2 * self.k, Z - 1)
-        with self._stage("neighbours"):
-            res = knn(
-                scale_columns(X, theta, layout.owner),
-                n_cand,
-                backend=self.neighbours,  # type: ignore[arg-type]
-                device=device,
-                seed=seed,
-                recall_sample=1000,
-            )
-        self.diagnostics_["neighbour_backend"] = res.backend
-        self.diagnostics_["neighbour_recall"] = res.recall
-        e = edge_energies(X, X, res.indices, layout.factor_starts, p, energy)
-        e, nb = top_k_by_energy(e, res.indices, self.k)
-        if self.episode_edges:
-            e, nb = with_episode_neighbours(e, nb, episode_ids, X, layout.factor_starts, p, energy)
-        return e, nb
-
-    def _search_scale(
-        self,
-        parts: tuple[F64, npt.NDArray[np.int64]],
-        lab: BoolArray,
-        val_idx: np.ndarray,
-        rewards: F64,
-        X: np.ndarray,
-        layout: FeatureLayout,
-        p: float,
-        energy: Energy,
-        theta: F64,
-        device: str,
-        seed: int,
-    ) -> float:
-        """The global scale c of the learned energy that best predicts the held-out labels
-        on the whole graph (unlabelled nodes included).
-
-        The fit scores theta by leave-one-out among labelled nodes only, whose neighbours are
-        about ``1/label_ratio`` times sparser than in the full graph, so its temperature can be
-        far off for the transductive solve. Scaling every energy by c keeps each node's
-        neighbour ranking, so only the softmax and the solve are redone per candidate.
-        """
-        e, nb = parts
-        mask = lab.copy()
-        mask[val_idx] = False
-        history = []
-        best, best_mse = 1.0, np.inf
-        for c in SCALE_GRID:
-
-            def fb(m: BoolArray, nodes: BoolArray, c: float = c) -> F64:
-                en = scaled_energy(energy, c)
-                return self._fallback(X, rewards, m, nodes, layout, p, en, theta * c, device, seed)
-
-            with warnings.catch_warnings():
-                # unreachable nodes at a candidate scale are counted in the history instead
-                warnings.simplefilter("ignore", DegenerateInputWarning)
-                res = self._solve(_edge_weights(e * c, nb), mask, rewards, fb, tol=SCALE_SEARCH_TOL)
-            mse = float(np.mean((res.values[val_idx] - rewards[val_idx]) ** 2))
-            history.append({"scale": c, "val_mse": mse, "n_unreachable": res.n_unreachable})
-            # once c = 1 (the fit's own scale) leads, a larger c must beat it by 1 % (noise)
-            if mse < best_mse * (0.99 if best == 1.0 and np.isfinite(best_mse) else 1.0):
-                best, best_mse = c, mse
-        self.diagnostics_["scale_search"] = history
-        return best
-
-    def _fallback(
-        self,
-        X: np.ndarray,
-        rewards: F64,
-        lab: BoolArray,
-        nodes: BoolArray,
-        layout: FeatureLayout,
-        p: float,
-        energy: Energy,
-        theta: F64,
-        device: str,
-        seed: int,
-    ) -> F64:
-        """Inductive prediction of ``nodes`` from the labelled nodes alone."""
-        lab_idx = np.flatnonzero(lab)
-        k = min(self.k, lab_idx.size)
-        n_cand = (
-            k if (self.f == "linear" and check_norm(self.norm) == 2.0) else min(2 * k, lab_idx.size)
-        )
-        return predict_from(
-            X[nodes],
-            X[lab_idx],
-            rewards[lab_idx],
-            layout,
-            p,
-            k,
-            energy,
-            theta,
-            n_cand,
-            "flat" if self.exact else self.neighbours,
-            device,
-            seed,
-        )
-
-    def _solve(
-        self,
-        graph: sp.csr_matrix | np.ndarray,
-        lab: BoolArray,
-        rewards: F64,
-        fallback: Callable[[BoolArray, BoolArray], F64],
-        x0: F64 | None = None,
-        tol: float | None = None,
-    ) -> SolveResult:
-        if isinstance(graph, np.ndarray):
-            return _dense_solve(graph, lab, rewards, fallback)
-        return harmonic_solve(
-            graph,
-            lab,
-            rewards,
-            fallback,
-            solver=self.solver,  # type: ignore[arg-type]
-            tol=self.tol if tol is None else tol,
-            x0=x0,
-            device=self._device,
-        )
+        with self._stage("validate"):
+            val = solve_folds(
+                graph, held.folds(self.validation_folds), lab, rewards, fallback, values,
+                searched, tol=max(self.tol, VALIDATION_TOL),
+            )  # fmt: skip
+        W = graph.W if isinstance(graph, SparseGraph) else None
+        return _BlockResult(values, res_final, model, fit, val, W)
 
     # ------------------------------------------------------------------------------------
     def _collect(
@@ -666,55 +432,37 @@ class RewardPropagator(Estimator):
         X_all: np.ndarray,
     ) -> None:
         out = rewards.copy()
-        n_unreach = 0
-        n_iter = 0
-        residual = 0.0
-        violation = 0.0
-        preds, truths = [], []
         for sl, r in results:
-            block_out = r.values
-            out[sl] = np.where(lab[sl], rewards[sl], block_out)
-            n_unreach += r.solve.n_unreachable
-            n_iter = max(n_iter, r.solve.n_iter)
-            residual = max(residual, r.solve.residual)
-            violation = max(violation, r.solve.max_bound_violation)
-            if r.val["n"]:
-                preds.append(r.val["pred"])
-                truths.append(r.val["truth"])
+            out[sl] = np.where(lab[sl], rewards[sl], r.values)
+        solves = [r.solve for _, r in results]
         self.transduction_ = out
-        self.n_unreachable_ = n_unreach
-        self.n_iter_ = n_iter
-        self.residual_ = residual
-        self.solver_ = results[-1][1].solve.solver
-        if preds:
-            pr, tr = np.concatenate(preds), np.concatenate(truths)
-            self.validation_ = {
-                "mse": float(np.mean((pr - tr) ** 2)),
-                "pearson": pearson(pr, tr),
-                "n": int(pr.size),
-                "folds": max(int(r.val.get("folds", 1)) for _, r in results if r.val["n"]),
-            }
+        self.n_unreachable_ = sum(s.n_unreachable for s in solves)
+        self.n_iter_ = max(s.n_iter for s in solves)
+        self.residual_ = max(s.residual for s in solves)
+        self.solver_ = solves[-1].solver
+        vals = [r.val for _, r in results if r.val["n"]]
+        if vals:
+            self.validation_ = Validation.score(
+                np.concatenate([v["pred"] for v in vals]),
+                np.concatenate([v["truth"] for v in vals]),
+                max(int(v["folds"]) for v in vals),
+            )
         first = results[0][1]
         theta_full = np.zeros(len(spec))
-        theta_full[layout.kept_factors] = first.theta
+        theta_full[layout.kept_factors] = first.model.theta
         self.factor_weights_ = dict(zip(self.factor_names_, map(float, theta_full), strict=True))
-        self.theta_ = first.theta
-        self.energy_: Energy = (
-            first.fit.energy if first.fit is not None else linear_energy(first.theta)
-        )
+        self.edge_model_ = first.model
+        self.theta_ = first.model.theta
+        self.energy_ = first.model.energy
         self.graph_ = first.graph if len(results) == 1 else None
         self.features_ = X_all
         d = self.diagnostics_
         d["n_slices"] = len(results)
         d["solver"] = self.solver_
-        d["max_bound_violation"] = violation
+        d["max_bound_violation"] = max(s.max_bound_violation for s in solves)
         d["dropped_columns"] = list(layout.dropped_columns)
         if first.fit is not None:
-            d["fit_history"] = first.fit.history
-            d["fit_mean_max_weight"] = first.fit.mean_max_weight
-            d["fit_val_mse_inductive"] = first.fit.val_mse
-            d["fit_evaluations"] = first.fit.n_evaluations
-            d["fit_search_seconds"] = first.fit.search_seconds
+            d.update(first.fit.diagnostics())
 
     # ------------------------------------------------------------------------------------
     def _check_fitted(self) -> None:
@@ -730,29 +478,7 @@ class RewardPropagator(Estimator):
         """Rewards of new pairs: softmax-weighted mean over their neighbours among the graph's
         nodes, of those nodes' given or inferred rewards."""
         self._check_fitted()
-        obs, act = np.asarray(observations), np.asarray(actions)
-        for name, arr, width in (
-            ("observations", obs, self.obs_dim_),
-            ("actions", act, self.act_dim_),
-        ):
-            if arr.ndim != 2:
-                raise InputError(
-                    name,
-                    f"has shape {arr.shape}",
-                    f"give a 2-D array (n, {width}); for one pair use {name}[None]",
-                )
-            if arr.shape[1] != width:
-                raise InputError(
-                    name,
-                    f"has {arr.shape[1]} columns but the fit saw {width}",
-                    "give matching widths",
-                )
-        if obs.shape[0] != act.shape[0]:
-            raise InputError(
-                "actions",
-                f"has {act.shape[0]} rows but observations has {obs.shape[0]}",
-                "give one action per observation",
-            )
+        obs, act = check_query(observations, actions, self.obs_dim_, self.act_dim_)
         if obs.shape[0] == 0:
             return np.empty(0)
         if not hasattr(self, "layout_"):
@@ -769,24 +495,10 @@ class RewardPropagator(Estimator):
             next_observations=next_observations,
         )
         Xq = self.layout_.transform(probe.observations, probe.actions, probe.next_observations)
-        p = check_norm(self.norm)
-        k = min(self.k, self.features_.shape[0])
-        linear_p2 = self.f == "linear" and p == 2.0
-        n_cand = k if linear_p2 else min(2 * k, self.features_.shape[0])
+        model = replace(self.edge_model_, backend=self.neighbours)
         with limited_threads():
-            return predict_from(
-                Xq,
-                self.features_,
-                self.transduction_,
-                self.layout_,
-                p,
-                k,
-                self.energy_,
-                self.theta_,
-                n_cand,
-                self.neighbours,
-                resolve_device(self.device),
-                int(self.random_state or 0),
+            return model.predict(
+                Xq, self.features_, self.transduction_, k=min(self.k, self.features_.shape[0])
             )
 
     def transform(self, transitions: Transitions) -> Transitions:
@@ -798,102 +510,11 @@ class RewardPropagator(Estimator):
         return transitions.with_rewards(filled, labelled=given)
 
 
-def _edge_weights(e: F64, nb: npt.NDArray[np.int64]) -> sp.csr_matrix:
-    """Row-softmax of ``-e`` over each node's candidates as a CSR matrix."""
-    Z, k = e.shape
-    w = softmax_neg(e)
-    # straight to CSR (k entries per row, no COO copy): 12 bytes per edge at 1M nodes
-    index_dtype = np.int32 if Z < 2**31 else np.int64
-    indptr = np.arange(0, Z * k + 1, k, dtype=index_dtype)
-    graph = sp.csr_matrix((w.ravel(), nb.ravel().astype(index_dtype), indptr), shape=(Z, Z))
-    graph.eliminate_zeros()  # the episode candidates that were duplicates or missing
-    graph.sort_indices()
-    return graph
-
-
 @dataclass
 class _BlockResult:
     values: F64
     solve: SolveResult
-    theta: F64
+    model: EdgeModel
     fit: FitResult | None
     val: dict[str, Any]
     graph: sp.csr_matrix | None
-
-
-def dense_weights(
-    X: np.ndarray,
-    layout: FeatureLayout,
-    p: float,
-    energy: Energy,
-    linear_theta: F64 | None = None,
-) -> F64:
-    """The full Z x Z row-softmax W of the paper (W_ii = 0), filled in row chunks in place.
-
-    With the linear energy and p = 2 (``linear_theta`` given) the energies are squared
-    distances in the theta-scaled space, computed by matrix products; otherwise factor by
-    factor.
-    """
-    Z = X.shape[0]
-    W = np.empty((Z, Z))
-    all_nodes = np.arange(Z)
-    if linear_theta is not None and p == 2.0:
-        Xs = np.asarray(X, dtype=np.float64) * np.sqrt(linear_theta)[layout.owner]
-        sq = np.einsum("ij,ij->i", Xs, Xs)
-        chunks = [slice(a, min(Z, a + 1024)) for a in range(0, Z, 1024)]
-    else:
-        chunks = row_chunks(Z, Z, X.shape[1])
-    for sl in chunks:
-        rows = np.arange(sl.start, sl.stop)
-        if linear_theta is not None and p == 2.0:
-            e = np.maximum(sq[sl, None] + sq[None, :] - 2.0 * (Xs[sl] @ Xs.T), 0.0)
-        else:
-            nbrs = np.broadcast_to(all_nodes, (rows.size, Z))
-            e = edge_energies(X[sl], X, nbrs, layout.factor_starts, p, energy)
-        e[np.arange(rows.size), rows] = np.inf  # no self-loop
-        W[sl] = softmax_neg(e)
-    return W
-
-
-def _dense_reaching_nodes(W: F64, targets: BoolArray) -> BoolArray:
-    """Nodes with a path of non-zero weights to a target, by frontier expansion on dense W."""
-    reach = targets.copy()
-    frontier = np.flatnonzero(targets)
-    while frontier.size:
-        new = ~reach & (W[:, frontier] > 0).any(axis=1)
-        reach |= new
-        frontier = np.flatnonzero(new)
-    return reach
-
-
-def _dense_solve(
-    W: np.ndarray, lab: BoolArray, rewards: F64, fallback: Callable[[BoolArray, BoolArray], F64]
-) -> SolveResult:
-    """The paper's closed form ``R_U = inv(I - W_UU) W_UL R_L`` on a dense W."""
-    # paper-faithful: only exact zeros (exp underflow) cut a path
-    reach = _dense_reaching_nodes(W, lab)
-    if np.any(~lab & ~reach):
-        # exp underflow cut every path: the sparse solver handles such components
-        Ws = sp.csr_matrix(W)
-        return harmonic_solve(Ws, lab, rewards, fallback, solver="direct")
-    u = ~lab
-    A = np.eye(int(u.sum())) - W[np.ix_(u, u)]
-    b = W[np.ix_(u, lab)] @ rewards[lab]
-    x = np.linalg.solve(A, b)
-    residual = float(np.linalg.norm(b - A @ x)) / max(float(np.linalg.norm(b)), 1e-300)
-    lo, hi = float(rewards[lab].min()), float(rewards[lab].max())
-    violation = float(max(0.0, lo - x.min(), x.max() - hi))
-    values = np.array(rewards, dtype=np.float64)
-    values[u] = np.clip(x, lo, hi)
-    return SolveResult(values, "dense", 1, residual, 0, 0, violation)
-
-
-def _preset_hint(t: Transitions) -> str | None:
-    task = t.metadata.get("task")
-    if task is None:
-        task = t.metadata.get("hdf5_attrs", {}).get("", {}).get("task")
-    if task is None and "task" in t.extras and np.ndim(t.extras["task"]) == 0:
-        task = t.extras["task"].item()
-    if isinstance(task, bytes):
-        task = task.decode()
-    return str(task) if task else None

@@ -334,3 +334,33 @@ def harmonic_solve(
     violation = float(max(0.0, lo - x.min(), x.max() - hi))
     values[free] = np.clip(x, lo, hi)
     return SolveResult(values, name, it, res, n_unreach, n_comp, violation)
+
+
+@dataclass(frozen=True, eq=False)
+class SparseGraph:
+    """A sparse row-stochastic W with its solver settings; ``solve`` is
+    :func:`harmonic_solve` (the dense exact mode's ``DenseGraph`` has the same ``solve``)."""
+
+    W: sp.csr_matrix
+    solver: Solver = "auto"
+    tol: float = 1e-8
+    device: str = "cpu"
+
+    def solve(
+        self,
+        lab: BoolArray,
+        rewards: F64,
+        fallback: Callable[[BoolArray, BoolArray], F64],
+        x0: F64 | None = None,
+        tol: float | None = None,
+    ) -> SolveResult:
+        return harmonic_solve(
+            self.W,
+            lab,
+            rewards,
+            fallback,
+            solver=self.solver,
+            tol=self.tol if tol is None else tol,
+            x0=x0,
+            device=self.device,
+        )

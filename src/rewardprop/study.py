@@ -79,9 +79,10 @@ def fit_scored(
     from rewardprop.baselines import make_method
     from rewardprop.data.mask import score_rewards
 
-    model = make_method(method, random_state=seed, **dict(params or {}))
+    kwargs = dict(params or {})
     if validation_fraction is not None:
-        model.validation_fraction = validation_fraction
+        kwargs["validation_fraction"] = validation_fraction
+    model = make_method(method, random_state=seed, **kwargs)
     start = time.perf_counter()
     model.fit(masked)
     seconds = time.perf_counter() - start

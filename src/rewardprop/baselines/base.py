@@ -12,6 +12,7 @@ from rewardprop.estimator import (
     FRACTION,
     Constraint,
     Estimator,
+    as_transitions,
     check_params,
     check_same_data,
     fingerprint,
@@ -19,9 +20,8 @@ from rewardprop.estimator import (
 )
 from rewardprop.factors import FactorSpec
 from rewardprop.graph.features import FeatureLayout, build_layout
-from rewardprop.metrics import pearson
-from rewardprop.seeding import make_rng
 from rewardprop.threads import limited_threads
+from rewardprop.validation import Validation, hold_out
 
 F64 = npt.NDArray[np.float64]
 
@@ -42,15 +42,22 @@ class BaselineModel(Estimator):
     #: whether every inferred reward lies within the given ones (false for a fixed fill)
     bounded: ClassVar[bool] = True
 
-    def fit(self, t: Transitions) -> BaselineModel:
+    def fit(
+        self,
+        t: Transitions | np.ndarray,
+        actions: np.ndarray | None = None,
+        rewards: np.ndarray | None = None,
+    ) -> BaselineModel:
+        """Fit on a :class:`Transitions` record, or on observations, actions and rewards."""
         check_params(self)
+        data: Transitions = as_transitions(t, actions, rewards)
         with limited_threads():
-            return self._fit(t)
+            return self._fit(data)
 
     def _fit(self, t: Transitions) -> BaselineModel:
         lab = t.labelled_mask
         out = np.array(t.rewards, dtype=np.float64)
-        self.validation_ = {"mse": float("nan"), "pearson": float("nan"), "n": 0}
+        self.validation_ = Validation()
         self.labelled_ = lab.copy()
         self.n_samples_ = len(t)
         self.fingerprint_ = fingerprint(t)
@@ -61,20 +68,14 @@ class BaselineModel(Estimator):
         spec = FactorSpec.per_column(t.obs_dim, t.act_dim)
         self.layout_: FeatureLayout = build_layout(spec, t.observations, t.actions, None)
         X = self.layout_.transform(t.observations, t.actions, None)
-        lab_idx = np.flatnonzero(lab)
-        n_val = round(self.validation_fraction * lab_idx.size)
-        if lab_idx.size >= 10 and n_val >= 1:
-            seed = int(getattr(self, "random_state", 0) or 0)
-            val = make_rng(seed).choice(lab_idx, n_val, replace=False)
+        held = hold_out(lab, self.validation_fraction, getattr(self, "random_state", 0), 5)
+        if held.n_val:
+            val = held.val
             train = lab.copy()
             train[val] = False
             pred = np.array(out)
             pred[~train] = self._predict_missing(X, out, train, t)
-            self.validation_ = {
-                "mse": float(np.mean((pred[val] - out[val]) ** 2)),
-                "pearson": pearson(pred[val], out[val]),
-                "n": int(n_val),
-            }
+            self.validation_ = Validation.score(pred[val], out[val], folds=1)
         out[~lab] = self._predict_missing(X, out, lab, t)
         self.transduction_ = out
         return self

@@ -143,6 +143,16 @@ def transitions_from_arrays(
         # no episode flags: the whole file is one episode that ends with the last row
         flags["timeouts"][-1] = True
     extras = {k: v for k, v in arrays.items() if k not in CORE_KEYS and k != "labelled"}
+    meta = dict(metadata or {})
+    if meta.get("task") is None:
+        # the task id travels as a 0-d string (NPZ, HDF5 dataset) or a root attribute (HDF5)
+        task = meta.get("hdf5_attrs", {}).get("", {}).get("task")
+        if task is None and "task" in arrays and np.ndim(arrays["task"]) == 0:
+            task = np.asarray(arrays["task"]).item()
+        if isinstance(task, bytes):
+            task = task.decode()
+        if task:
+            meta["task"] = str(task)
     return Transitions(
         observations=obs,
         actions=arrays["actions"],
@@ -154,7 +164,7 @@ def transitions_from_arrays(
         extras=extras,
         observation_fields=observation_fields,
         layouts=layouts,
-        metadata=dict(metadata or {}),
+        metadata=meta,
     )
 
 
@@ -550,7 +560,7 @@ def _write_minari(t: Transitions, loc: Location) -> None:
             meta[key] = {meta[key]} if isinstance(meta[key], str) else set(meta[key])
     if packed_extras:
         meta[MINARI_EXTRAS_GROUP] = packed_extras
-    if t.metadata.get("task") is not None:
+    if t.metadata.get("task") is not None and "task" not in t.extras:
         meta["rewardprop_task"] = str(t.metadata["task"])
     with atomic_path(target, is_dir=True) as tmp:
         _create_minari(
@@ -660,7 +670,7 @@ def write_dataset(t: Transitions, target: str | Path | Location) -> Location:
                 arrays["task"] = np.array(str(task))
             _write_npz(arrays, tmp)
         else:
-            if task is not None:
+            if task is not None and "task" not in arrays:
                 attrs.setdefault("", {})["task"] = str(task)
             _write_hdf5(arrays, tmp, attrs, t.metadata.get("hdf5_datasets", {}))
     return loc

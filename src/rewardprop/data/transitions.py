@@ -218,6 +218,15 @@ class Transitions:
     def n_labelled(self) -> int:
         return int(self.labelled_mask.sum())
 
+    @property
+    def task(self) -> str | None:
+        """The task id the data came from (``metadata["task"]``, set by the readers from a
+        0-d ``task`` array or an HDF5 ``task`` attribute), for ``--factors preset``."""
+        task = self.metadata.get("task")
+        if isinstance(task, bytes):
+            task = task.decode()
+        return str(task) if task else None
+
     def episode_ids(self) -> npt.NDArray[np.int64]:
         """Episode index of each transition; an episode ends at a terminal or timeout flag."""
         ends = self.terminals | self.timeouts

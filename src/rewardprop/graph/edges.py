@@ -15,6 +15,7 @@ from typing import Any
 
 import numpy as np
 import numpy.typing as npt
+import scipy.sparse as sp
 
 from rewardprop.errors import InputError
 
@@ -90,6 +91,19 @@ class ScaledEnergy:
     def __call__(self, rho_sq: F64) -> F64:
         out: F64 = self.scale * self.energy(rho_sq)
         return out
+
+
+def edge_weights(e: F64, nb: npt.NDArray[np.int64]) -> sp.csr_matrix:
+    """Row-softmax of ``-e`` over each node's candidates as a CSR matrix."""
+    Z, k = e.shape
+    w = softmax_neg(e)
+    # straight to CSR (k entries per row, no COO copy): 12 bytes per edge at 1M nodes
+    index_dtype = np.int32 if Z < 2**31 else np.int64
+    indptr = np.arange(0, Z * k + 1, k, dtype=index_dtype)
+    graph = sp.csr_matrix((w.ravel(), nb.ravel().astype(index_dtype), indptr), shape=(Z, Z))
+    graph.eliminate_zeros()  # the episode candidates that were duplicates or missing
+    graph.sort_indices()
+    return graph
 
 
 def linear_energy(theta: F64) -> Energy:

@@ -1,0 +1,120 @@
+"""The fitted edge model as one frozen record: what turns features into graph edges.
+
+:class:`EdgeModel` bundles what every edge computation needs (the feature layout, the norm
+p, the energy f_theta and its linear weights theta, k, and how to search neighbours), so the
+graph, the inductive prediction and the fallback for unreachable nodes take one argument
+instead of ten.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, replace
+from typing import Any
+
+import numpy as np
+import numpy.typing as npt
+
+from rewardprop.graph.edges import (
+    Energy,
+    edge_energies,
+    scaled_energy,
+    softmax_neg,
+    top_k_by_energy,
+    with_episode_neighbours,
+)
+from rewardprop.graph.features import FeatureLayout
+from rewardprop.graph.neighbours import knn
+
+F64 = npt.NDArray[np.float64]
+I64 = npt.NDArray[np.int64]
+
+
+def scale_columns(X: np.ndarray, theta: F64, owner: I64) -> npt.NDArray[np.float32]:
+    """Features multiplied by sqrt(theta) of their factor: squared L2 there is the energy."""
+    w = np.sqrt(np.maximum(theta, 0.0))[owner].astype(np.float32)
+    out: npt.NDArray[np.float32] = np.asarray(X, dtype=np.float32) * w
+    return out
+
+
+@dataclass(frozen=True, eq=False)
+class EdgeModel:
+    """How features become edges.
+
+    Attributes
+    ----------
+    layout : the standardised, factor-grouped feature layout
+    p : the factor distance's norm
+    energy : f_theta over the factors' squared distances
+    theta : the linear weights (the search space's column scales, also for the MLP energy)
+    k : neighbours per node
+    linear : whether the energy is the linear one: with p = 2 a k-NN search in the
+        theta-scaled space returns the exact top k, otherwise 2k candidates are re-ranked
+    backend, device, seed : how neighbours are searched
+    """
+
+    layout: FeatureLayout
+    p: float
+    energy: Energy
+    theta: F64
+    k: int
+    linear: bool = True
+    backend: Any = "auto"
+    device: str = "cpu"
+    seed: int = 0
+
+    def n_candidates(self, k: int, n_base: int) -> int:
+        """Candidates to retrieve for the top ``k``: k when the search is exact, else 2k."""
+        return k if (self.linear and self.p == 2.0) else min(2 * k, n_base)
+
+    def scaled(self, c: float) -> EdgeModel:
+        """The same ranking at temperature 1/c: ``c * f_theta``."""
+        if c == 1.0:
+            return self
+        return replace(self, theta=self.theta * c, energy=scaled_energy(self.energy, c))
+
+    def graph_edges(
+        self, X: np.ndarray, episode_ids: np.ndarray | None = None
+    ) -> tuple[F64, I64, Any]:
+        """Each node's k edge energies and neighbours (plus its episode neighbours when
+        ``episode_ids`` is given), and the neighbour search's result."""
+        Z = X.shape[0]
+        res = knn(
+            scale_columns(X, self.theta, self.layout.owner),
+            min(self.n_candidates(self.k, Z - 1), Z - 1),
+            backend=self.backend,
+            device=self.device,
+            seed=self.seed,
+            recall_sample=1000,
+        )
+        e = edge_energies(X, X, res.indices, self.layout.factor_starts, self.p, self.energy)
+        e, nb = top_k_by_energy(e, res.indices, self.k)
+        if episode_ids is not None:
+            e, nb = with_episode_neighbours(
+                e, nb, episode_ids, X, self.layout.factor_starts, self.p, self.energy
+            )
+        return e, nb, res
+
+    def predict(
+        self,
+        Xq: np.ndarray,
+        Xb: np.ndarray,
+        rb: F64,
+        k: int | None = None,
+        n_candidates: int | None = None,
+    ) -> F64:
+        """Inductive prediction: softmax-weighted mean of the k lowest-energy base points."""
+        k = self.k if k is None else k
+        kc = min(self.n_candidates(k, Xb.shape[0]) if n_candidates is None else n_candidates,
+                 Xb.shape[0])  # fmt: skip
+        res = knn(
+            scale_columns(Xb, self.theta, self.layout.owner),
+            kc,
+            queries=scale_columns(Xq, self.theta, self.layout.owner),
+            backend=self.backend,
+            device=self.device,
+            seed=self.seed,
+        )
+        e = edge_energies(Xq, Xb, res.indices, self.layout.factor_starts, self.p, self.energy)
+        e, nb = top_k_by_energy(e, res.indices, min(k, kc))
+        out: F64 = np.einsum("ij,ij->i", softmax_neg(e), rb[nb])
+        return out
