@@ -248,3 +248,15 @@ def test_no_out_of_fold_prediction_depends_on_its_own_reward(
         np.testing.assert_array_equal(a, b)
     np.testing.assert_array_equal(moved.oof_[:, pos], fitted.oof_[:, pos])
     assert not np.array_equal(moved.oof_, fitted.oof_)  # the others did see it
+
+
+def test_a_slow_graph_gets_no_extra_solves(monkeypatch: pytest.MonkeyPatch) -> None:
+    monkeypatch.setattr(ensemble, "SLOW_SOLVE_SECONDS", -1.0)  # every solve counts as slow
+    t, _ = smooth_dataset(n=200, label_ratio=0.3, seed=8)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        est = fast().fit(t)
+    assert "slow_graph" in est.diagnostics_ and STACK_GRAPH not in est.cv_mse_
+    assert est.diagnostics_["solves"] == 0
+    lab = t.labelled_mask
+    np.testing.assert_array_equal(est.transduction_[lab], np.asarray(t.rewards)[lab])

@@ -78,6 +78,8 @@ MIN_LABELS = 30
 #: above this many transitions the stack costs more than the first member's scale limits
 #: allow (measured: see ``bench/results/default_accuracy.md``); the first member is fitted alone
 MAX_TRANSITIONS = 50_000
+#: a TRAIN fold fit whose solve took longer than this (seconds) gets no extra solves
+SLOW_SOLVE_SECONDS = 3.0
 #: the candidates besides the members themselves
 STACK, STACK_GRAPH = "stack", "stack_graph"
 
@@ -250,6 +252,7 @@ class StackedRewards(Estimator):
         answers: list[F64] = []
         seen: list[list[IntArray]] = [[] for _ in members]
         self._n_subfold_solves = 0
+        slow = ""
         seconds = self.diagnostics_["seconds"]
         caught: list[warnings.WarningMessage] = []
         for fold in folds:
@@ -272,9 +275,19 @@ class StackedRewards(Estimator):
                 bag[m, ~lab] += values[~lab] / K
                 if name == "train":
                     graph = getattr(est, "graph_", None)
-                    graphs.append(graph)
+                    solve_s = float(est.diagnostics_.get("seconds", {}).get("solve", 0.0))
+                    if graph is not None and solve_s > SLOW_SOLVE_SECONDS:
+                        # an ill-conditioned graph (the exact factorisation at every solve):
+                        # the extra solves would cost minutes, so none is made
+                        slow = (
+                            f"TRAIN's solve took {solve_s:.1f} s (> {SLOW_SOLVE_SECONDS:g} s): "
+                            "no sub-fold solves, no stack_graph candidate, TRAIN's answer "
+                            "averaged over its fold fits"
+                        )
+                        self.diagnostics_["slow_graph"] = slow
+                    graphs.append(None if slow else graph)
                     answers.append(values)
-                    if graph is not None and self.train_subfolds > 1:
+                    if graph is not None and not slow and self.train_subfolds > 1:
                         oof[m, fold] = self._subfold_oof(graph, lab, rewards, fold, values, rng)
         self.member_labels_seen_ = seen
         self.oof_ = oof[:, lab]
@@ -287,7 +300,9 @@ class StackedRewards(Estimator):
         if self.graph_residuals and has_graph:
             candidates.append(STACK_GRAPH)
         elif self.graph_residuals:
-            self.diagnostics_["stack_graph"] = "left out: no TRAIN member with a sparse graph"
+            self.diagnostics_["stack_graph"] = "left out: " + (
+                slow or "no TRAIN member with a sparse graph"
+            )
         all_folds = list(range(K))
         self.cv_mse_ = {c: combiner.cv_mse(c, all_folds) for c in candidates}
         chosen = min(candidates, key=lambda c: self.cv_mse_[c])
