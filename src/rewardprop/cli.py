@@ -181,6 +181,10 @@ def _in_out(source: str, target: str, **outputs: Path | None) -> tuple[Any, Any]
     return src, dst
 
 
+# options shared by several commands: one definition each
+SeedOpt = Annotated[int, typer.Option(help="random seed (same seed, same result)")]
+JsonOpt = Annotated[bool, typer.Option("--json", help="print JSON")]
+PolicyDeviceOpt = Annotated[str, typer.Option(help="cpu, auto, cuda or cuda:N")]
 ThreadsOpt = Annotated[
     int | None, typer.Option(help="torch/BLAS threads (default 1, or $REWARDPROP_THREADS)")
 ]
@@ -231,7 +235,7 @@ def infer(
     validation: Annotated[float, typer.Option(help="share of given rewards held out")] = 0.2,
     neighbours: Annotated[str, typer.Option(help="auto, flat, hnsw, ivf, torch")] = "auto",
     device: Annotated[str, typer.Option(help="auto, cpu or cuda")] = "auto",
-    seed: Annotated[int, typer.Option(help="random seed")] = 0,
+    seed: SeedOpt = 0,
     report: Annotated[Path | None, typer.Option(help="write the fit report as JSON here")] = None,
     threads: ThreadsOpt = None,
 ) -> None:
@@ -277,19 +281,9 @@ def infer(
     rep = _report(model, data, source, target, read_s, write_s, total)
     _print_report(rep)
     if report is not None:
-        from rewardprop.data.io import write_text
+        from rewardprop.data.io import write_json
 
-        write_text(report, json.dumps(rep, indent=2, default=_json_default) + "\n")
-
-
-def _json_default(obj: object) -> Any:
-    import numpy as np
-
-    if isinstance(obj, np.generic):
-        return obj.item()
-    if isinstance(obj, np.ndarray):
-        return obj.tolist()
-    return str(obj)
+        write_json(report, rep)
 
 
 def _report(
@@ -372,7 +366,7 @@ def mask(
     target: Annotated[str, typer.Argument(metavar="OUT")],
     ratio: Annotated[float, typer.Option(help="share of rewards to KEEP (the label ratio)")],
     truth: Annotated[Path, typer.Option(help="NPZ written with the true rewards and the mask")],
-    seed: Annotated[int, typer.Option(help="random seed")] = 0,
+    seed: SeedOpt = 0,
 ) -> None:
     """Hide rewards at random to simulate annotation; keep the truth for `score`."""
     from rewardprop.data.io import read_dataset, write_arrays_npz, write_dataset
@@ -396,7 +390,7 @@ def mask(
 def score(
     inferred: Annotated[str, typer.Argument(metavar="OUT", help="the dataset `infer` wrote")],
     truth: Annotated[Path, typer.Argument(metavar="TRUTH", help="the NPZ `mask` wrote")],
-    json_out: Annotated[bool, typer.Option("--json", help="print JSON")] = False,
+    json_out: JsonOpt = False,
 ) -> None:
     """MSE and Pearson r of the inferred rewards on the transitions that were hidden."""
     import numpy as np
@@ -422,7 +416,7 @@ def make_dataset_cmd(
     task: Annotated[str, typer.Argument(help="metaworld/<name>-v3 or dmc/<domain>-<task>")],
     target: Annotated[str, typer.Argument(metavar="OUT", help=".npz, .h5/.hdf5 or minari:ID")],
     episodes: Annotated[int, typer.Option(help="number of episodes")] = 100,
-    seed: Annotated[int, typer.Option(help="random seed (same seed, same file)")] = 0,
+    seed: SeedOpt = 0,
     pixels: Annotated[int | None, typer.Option(help="also render SIZE x SIZE RGB frames")] = None,
     max_steps: Annotated[int | None, typer.Option(help="cap on the episode length")] = None,
     threads: ThreadsOpt = None,
@@ -466,7 +460,7 @@ def demo(
     ),
     episodes: Annotated[int, typer.Option(help="Meta-World episodes to generate")] = 20,
     ratio: Annotated[float, typer.Option(help="share of rewards kept")] = 0.1,
-    seed: Annotated[int, typer.Option(help="random seed")] = 0,
+    seed: SeedOpt = 0,
     threads: ThreadsOpt = None,
 ) -> None:
     """The embedded default: Meta-World drawer-open, 90 % of rewards hidden, TRAIN vs k-NN."""
@@ -495,11 +489,9 @@ def sweep(
     Writes every filled dataset and sweep.csv (one row per run: held-out and true MSE, time)
     into --out.
     """
-    import csv
-    import io
 
-    from rewardprop.data.io import parse_location, write_text
-    from rewardprop.distributed import mask_runs, run_all
+    from rewardprop.data.io import parse_location
+    from rewardprop.distributed import mask_runs, run_all, write_sweep_csv
 
     runs = mask_runs(sources, out_dir, ratio, list(range(seeds)), method)
     _check_paths(
@@ -514,24 +506,7 @@ def sweep(
             step(len(done), f"{Path(row['source']).stem} {row['method']} r={row['ratio']:g}")
 
         rows = run_all(runs, address=address, num_cpus=cpus, progress=tick)
-    cols = [
-        "source",
-        "method",
-        "ratio",
-        "seed",
-        "n",
-        "n_labelled",
-        "heldout_mse",
-        "mse",
-        "pearson",
-        "seconds",
-        "target",
-    ]
-    buf = io.StringIO()
-    writer = csv.DictWriter(buf, fieldnames=cols, extrasaction="ignore")
-    writer.writeheader()
-    writer.writerows(rows)
-    write_text(out_dir / "sweep.csv", buf.getvalue())
+    write_sweep_csv(rows, out_dir / "sweep.csv")
     table = Table("data", "method", "ratio", "seed", "held-out MSE", "true MSE", "s")
     for r in rows:
         table.add_row(
@@ -558,7 +533,7 @@ def train_policy_cmd(
     ],
     algo: Annotated[str, typer.Option(help="crr, iql, td3bc or bc (bc ignores rewards)")] = "crr",
     steps: Annotated[int, typer.Option(help="gradient steps")] = 2000,
-    seed: Annotated[int, typer.Option(help="random seed")] = 0,
+    seed: SeedOpt = 0,
     eval_task: Annotated[
         str | None, typer.Option("--eval", help="task id to evaluate in during training")
     ] = None,
@@ -579,7 +554,7 @@ def train_policy_cmd(
     reward_method: Annotated[
         str | None, typer.Option(help="what filled the rewards (recorded in config.json)")
     ] = None,
-    device: Annotated[str, typer.Option(help="cpu, auto, cuda or cuda:N")] = "cpu",
+    device: PolicyDeviceOpt = "cpu",
     threads: ThreadsOpt = None,
 ) -> None:
     """Train an offline policy with d3rlpy on DATA and save it, its config and curve to OUT."""
@@ -630,10 +605,10 @@ def evaluate(
     ],
     task: Annotated[str, typer.Argument(help="metaworld/<name>-v3 or dmc/<domain>-<task>")],
     episodes: Annotated[int, typer.Option(help="evaluation episodes")] = 10,
-    seed: Annotated[int, typer.Option(help="random seed (same seed, same scores)")] = 0,
+    seed: SeedOpt = 0,
     max_steps: Annotated[int | None, typer.Option(help="cap on the episode length")] = None,
-    device: Annotated[str, typer.Option(help="cpu, auto, cuda or cuda:N")] = "cpu",
-    json_out: Annotated[bool, typer.Option("--json", help="print JSON")] = False,
+    device: PolicyDeviceOpt = "cpu",
+    json_out: JsonOpt = False,
     threads: ThreadsOpt = None,
 ) -> None:
     """Roll POLICY out in TASK: mean and std of the return, and the success rate (Meta-World)."""

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import json
 import time
 from collections.abc import Callable
 from contextlib import AbstractContextManager
@@ -33,7 +32,7 @@ def run_demo(
     ``inferred.npz``, ``report.json`` and ``pred_vs_true.png`` into ``out_dir``.
     """
     from rewardprop.baselines.knn import KNNRewards
-    from rewardprop.data.io import write_arrays_npz, write_dataset, write_text
+    from rewardprop.data.io import write_arrays_npz, write_dataset, write_json
     from rewardprop.data.mask import mask_rewards, score_rewards
     from rewardprop.envs import make_dataset
     from rewardprop.plots import plot_pred_vs_true
@@ -104,7 +103,7 @@ def run_demo(
         "seconds": timings,
         "plot": str(plot),
     }
-    write_text(out / "report.json", json.dumps(report, indent=2, default=float) + "\n")
+    write_json(out / "report.json", report)
 
     table = Table(
         title=f"rewardprop demo: {DEMO_TASK}, {len(data):,} transitions, "

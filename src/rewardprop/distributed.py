@@ -135,3 +135,33 @@ def run_all(
     finally:
         if started:
             ray.shutdown()
+
+
+#: the columns of ``sweep.csv``, one row per run
+SWEEP_COLUMNS = (
+    "source",
+    "method",
+    "ratio",
+    "seed",
+    "n",
+    "n_labelled",
+    "heldout_mse",
+    "mse",
+    "pearson",
+    "seconds",
+    "target",
+)
+
+
+def write_sweep_csv(rows: Sequence[dict[str, Any]], path: str | Path) -> None:
+    """The sweep's rows as CSV (columns :data:`SWEEP_COLUMNS`), written atomically."""
+    import csv
+    import io
+
+    from rewardprop.data.io import write_text
+
+    buf = io.StringIO()
+    writer = csv.DictWriter(buf, fieldnames=SWEEP_COLUMNS, extrasaction="ignore")
+    writer.writeheader()
+    writer.writerows(rows)
+    write_text(path, buf.getvalue())

@@ -37,6 +37,7 @@ from rewardprop.graph.edges import (
 from rewardprop.graph.features import FeatureLayout
 from rewardprop.graph.model import EdgeModel, scale_columns
 from rewardprop.graph.neighbours import knn
+from rewardprop.metrics import location_scale
 from rewardprop.seeding import make_rng
 
 F64 = npt.NDArray[np.float64]
@@ -183,8 +184,7 @@ def fit_linear(
 ) -> FitResult:
     """Fit theta of the linear energy on training labels; early stopping on validation labels."""
     n = X_train.shape[0]
-    mu, sd = float(r_train.mean()), float(r_train.std())
-    sd = sd if sd > 0 else 1.0
+    mu, sd = location_scale(r_train)
     r = (r_train - mu) / sd
     rv = None if r_val is None else (r_val - mu) / sd
     k_train = min(k, n - 1)
@@ -294,8 +294,7 @@ def fit_mlp(
     import torch
 
     n = X_train.shape[0]
-    mu, sd = float(r_train.mean()), float(r_train.std())
-    sd = sd if sd > 0 else 1.0
+    mu, sd = location_scale(r_train)
     r = (r_train - mu) / sd
     n_cand = min(2 * k, n - 1)
     theta = linear.theta

@@ -21,3 +21,9 @@ def mse(predicted: F64, truth: F64) -> float:
     if predicted.size == 0:
         return float("nan")
     return float(np.mean((np.asarray(predicted) - np.asarray(truth)) ** 2))
+
+
+def location_scale(values: F64) -> tuple[float, float]:
+    """Mean and standard deviation for standardising targets (a spread of 0 counts as 1)."""
+    mu, sd = float(np.mean(values)), float(np.std(values))
+    return mu, (sd if sd > 0 else 1.0)

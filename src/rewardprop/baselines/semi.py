@@ -13,6 +13,7 @@ from rewardprop.baselines.nets import MLPConfig, train_mlp
 from rewardprop.data.transitions import Transitions
 from rewardprop.errors import DegenerateInputWarning
 from rewardprop.estimator import SEED, Constraint, Interval, Types, positive_int
+from rewardprop.metrics import location_scale
 from rewardprop.seeding import make_rng
 
 
@@ -171,7 +172,7 @@ class PhiGCN(BaselineModel):
         ).coalesce()
         # Laplacian of the trajectory graph without self-loops: L = D - A
         e_i, e_j = np.r_[src, src + 1], np.r_[src + 1, src]
-        mu, sd = float(rewards[lab].mean()), float(rewards[lab].std()) or 1.0
+        mu, sd = location_scale(rewards[lab])
         y = torch.as_tensor(((rewards[lab] - mu) / sd).astype(np.float32))
         lab_t = torch.as_tensor(np.flatnonzero(lab))
         Xt = torch.as_tensor(np.asarray(X, dtype=np.float32))

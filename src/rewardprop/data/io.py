@@ -503,10 +503,8 @@ def _write_minari(t: Transitions, loc: Location) -> None:
         obs_space = gym.spaces.Box(-np.inf, np.inf, (t.obs_dim,), dtype=obs_dtype)
     if act_space is None:
         act_space = gym.spaces.Box(-np.inf, np.inf, (t.act_dim,), dtype=act_dtype)
-    ids = t.episode_ids()
-    bounds = np.flatnonzero(np.diff(ids)) + 1
-    starts = np.r_[0, bounds]
-    stops = np.r_[bounds, len(t)]
+    starts = t.episode_starts()
+    stops = np.r_[starts[1:], len(t)]
     infos_keys = [k.removeprefix("infos/") for k in t.extras if k.startswith("infos/")]
     reset_rows = {
         k: np.asarray(t.extras[f"infos_reset/{k}"])
@@ -686,6 +684,24 @@ def write_text(path: str | Path, text: str) -> None:
     """Write a text file atomically."""
     with atomic_path(Path(path)) as tmp:
         tmp.write_text(text)
+
+
+def json_default(obj: object) -> Any:
+    """JSON for numpy scalars and arrays; anything else as its text (paths, specs)."""
+    if isinstance(obj, np.generic):
+        return obj.item()
+    if isinstance(obj, np.ndarray):
+        return obj.tolist()
+    if isinstance(obj, Mapping):
+        return dict(obj)
+    return str(obj)
+
+
+def write_json(path: str | Path, obj: Any) -> None:
+    """Write ``obj`` as indented JSON, atomically (numpy values become plain numbers)."""
+    import json
+
+    write_text(path, json.dumps(obj, indent=2, default=json_default) + "\n")
 
 
 #: members at least this large are memory-mapped when the NPZ stores them uncompressed

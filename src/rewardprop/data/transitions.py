@@ -234,6 +234,12 @@ class Transitions:
         ids[1:] = np.cumsum(ends[:-1])
         return ids
 
+    def episode_starts(self) -> npt.NDArray[np.int64]:
+        """Row index of the first transition of each episode."""
+        ids = self.episode_ids()
+        out: npt.NDArray[np.int64] = np.flatnonzero(np.r_[True, ids[1:] != ids[:-1]])
+        return out
+
     def with_observations_from(self, key: str) -> Transitions:
         """A copy whose observations are the extra array ``key`` flattened per transition
         (e.g. the ``pixels`` of ``make-dataset --pixels``); next observations are dropped."""

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import json
 import math
 import platform
 import warnings
@@ -12,7 +11,6 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-import numpy.typing as npt
 
 from rewardprop.data.transitions import Transitions
 from rewardprop.envs.behaviour import (
@@ -243,7 +241,7 @@ def summarise(
         out["successful_episodes"] = int(ep_success.sum())
     std = transitions.extras.get("noise_std")
     if std is not None and components:
-        starts = np.flatnonzero(np.r_[True, ids[1:] != ids[:-1]])
+        starts = transitions.episode_starts()
         ep_std = np.asarray(std, dtype=np.float64)[starts]
         per: list[dict[str, Any]] = []
         for k, comp in enumerate(components):
@@ -257,7 +255,7 @@ def summarise(
         out["by_component"] = per
     stage = transitions.extras.get("stage")
     if stage is not None:
-        starts = np.flatnonzero(np.r_[True, ids[1:] != ids[:-1]])
+        starts = transitions.episode_starts()
         ep_stage = np.asarray(stage)[starts]
         out["by_stage"] = [
             {
@@ -313,19 +311,8 @@ def write_card(
         "generation_seconds": round(float(seconds), 3),
         "machine": {"python": platform.python_version(), "platform": platform.platform()},
     }
-    from rewardprop.data.io import write_text
+    from rewardprop.data.io import write_json
 
     out = card_path(path)
-    write_text(out, json.dumps(card, indent=2, default=_json_default) + "\n")
+    write_json(out, card)
     return out
-
-
-def _json_default(obj: object) -> Any:
-    if isinstance(obj, np.generic):
-        return obj.item()
-    if isinstance(obj, np.ndarray):
-        arr: npt.NDArray[Any] = obj
-        return arr.tolist()
-    if isinstance(obj, Path):
-        return str(obj)
-    raise TypeError(f"not JSON serialisable: {type(obj).__name__}")

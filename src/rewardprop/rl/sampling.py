@@ -58,8 +58,7 @@ def sampleable_rows(t: Transitions) -> tuple[IntArray, IntArray]:
     """Episode index and step within the episode of every row, with -1 where d3rlpy cannot
     sample the row (the last step of an episode that timed out has no next observation)."""
     ids = t.episode_ids()
-    starts = np.flatnonzero(np.r_[True, ids[1:] != ids[:-1]])
-    step = np.arange(len(t)) - starts[ids]
+    step = np.arange(len(t)) - t.episode_starts()[ids]
     last = np.r_[ids[1:] != ids[:-1], True]
     closed_by_terminal = np.asarray(t.terminals, dtype=bool)
     episode = np.where(last & ~closed_by_terminal, -1, ids)
