@@ -7,6 +7,7 @@ import pytest
 
 from helpers import smooth_dataset
 from rewardprop.baselines import KNNRewards, make_method
+from rewardprop.data.transitions import Transitions
 from rewardprop.errors import DegenerateInputWarning, InputError
 
 
@@ -55,3 +56,28 @@ def test_zero_fill_and_unknown_method() -> None:
     assert np.all(m.transduction_[~t.labelled_mask] == 0.0)
     with pytest.raises(InputError, match="unknown method"):
         make_method("magic")
+
+
+def test_every_method_can_see_the_next_state() -> None:
+    """Meta-World and dm_control compute a reward on the state after the step: with
+    ``next_observations`` a method sees it, without it cannot."""
+    g = np.random.default_rng(0)
+    n = 600
+    obs = g.normal(size=(n, 3))
+    act = g.uniform(-1, 1, size=(n, 2))
+    nxt = obs + 0.8 * np.c_[act, np.zeros(n)]
+    true = np.sin(nxt[:, 0]) + nxt[:, 1] ** 2
+    lab = g.random(n) < 0.3
+    z = np.zeros(n, dtype=bool)
+    z[-1] = True
+    t = Transitions(obs, act, np.where(lab, true, np.nan), np.zeros(n, bool), z, nxt)
+    for method in ("knn", "mlp"):
+        errs = []
+        for flag in (False, True):
+            est = make_method(method, next_observations=flag, validation_fraction=0.0).fit(t)
+            errs.append(float(np.mean((est.transduction_[~lab] - true[~lab]) ** 2)))
+        assert errs[1] < errs[0], (method, errs)
+    no_next = Transitions(obs, act, np.where(lab, true, np.nan), np.zeros(n, bool), z)
+    with pytest.raises(InputError) as info:
+        make_method("mlp", next_observations=True).fit(no_next)
+    assert info.value.field == "next_observations"

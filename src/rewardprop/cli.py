@@ -221,7 +221,9 @@ def infer(
     slice_size: Annotated[
         int | None, typer.Option(help="the paper's sequential slices of this many transitions")
     ] = None,
-    next_obs: Annotated[bool, typer.Option(help="add next_observations as state factors")] = False,
+    next_obs: Annotated[
+        bool, typer.Option(help="every method also sees next_observations (the state after)")
+    ] = False,
     episode_edges: Annotated[
         bool, typer.Option(help="also join consecutive transitions of each episode")
     ] = False,
@@ -270,7 +272,12 @@ def infer(
                 progress=stage,
             )
         else:
-            model = make_method(method, random_state=seed, validation_fraction=validation)
+            model = make_method(
+                method,
+                random_state=seed,
+                validation_fraction=validation,
+                next_observations=next_obs,
+            )
             stage(f"fit {method}")
         model.fit(data if observations is None else data.with_observations_from(observations))
         stage("write")

@@ -8,7 +8,9 @@ import numpy as np
 import numpy.typing as npt
 
 from rewardprop.data.transitions import Transitions
+from rewardprop.errors import InputError
 from rewardprop.estimator import (
+    BOOL,
     FRACTION,
     Constraint,
     Estimator,
@@ -18,7 +20,7 @@ from rewardprop.estimator import (
     fingerprint,
     trivial_transduction,
 )
-from rewardprop.factors import FactorSpec
+from rewardprop.factors import parse_factor_spec
 from rewardprop.graph.features import FeatureLayout, build_layout
 from rewardprop.threads import limited_threads
 from rewardprop.validation import Validation, hold_out
@@ -29,8 +31,9 @@ F64 = npt.NDArray[np.float64]
 class BaselineModel(Estimator):
     """Fit on a :class:`Transitions` record; ``transduction_`` keeps given rewards bit for bit.
 
-    Subclasses implement :meth:`_fit_predict`, which sees standardised state-action features,
-    and take ``validation_fraction`` as a constructor argument. Like
+    Subclasses implement :meth:`_fit_predict`, which sees standardised state-action features
+    (and the next state's with ``next_observations``), and take ``validation_fraction`` and
+    ``next_observations`` as constructor arguments. Like
     :class:`RewardPropagator`, a fit holds out ``validation_fraction`` of the given rewards
     (when at least 10 are given), predicts them as if missing, and reports ``validation_``
     before the final fit on every label; 0 skips that second fit. Degenerate input (every
@@ -38,7 +41,12 @@ class BaselineModel(Estimator):
     """
 
     validation_fraction: float
-    parameter_constraints: ClassVar[dict[str, list[Constraint]]] = {"validation_fraction": FRACTION}
+    #: whether the state-action features also hold the next state (the state after the step)
+    next_observations: bool
+    parameter_constraints: ClassVar[dict[str, list[Constraint]]] = {
+        "validation_fraction": FRACTION,
+        "next_observations": [BOOL],
+    }
     #: whether every inferred reward lies within the given ones (false for a fixed fill)
     bounded: ClassVar[bool] = True
 
@@ -65,9 +73,18 @@ class BaselineModel(Estimator):
         if trivial is not None:
             self.transduction_ = trivial
             return self
-        spec = FactorSpec.per_column(t.obs_dim, t.act_dim)
-        self.layout_: FeatureLayout = build_layout(spec, t.observations, t.actions, None)
-        X = self.layout_.transform(t.observations, t.actions, None)
+        nxt = t.next_observations if self.next_observations else None
+        if self.next_observations and nxt is None:
+            raise InputError(
+                "next_observations",
+                "is set but the dataset has no next_observations",
+                "drop the option, or store next_observations in the dataset",
+            )
+        spec = parse_factor_spec(
+            "columns", t.obs_dim, t.act_dim, next_observations=self.next_observations
+        )
+        self.layout_: FeatureLayout = build_layout(spec, t.observations, t.actions, nxt)
+        X = self.layout_.transform(t.observations, t.actions, nxt)
         held = hold_out(lab, self.validation_fraction, getattr(self, "random_state", 0), 5)
         if held.n_val:
             val = held.val

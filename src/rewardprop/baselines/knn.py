@@ -29,11 +29,16 @@ class KNNRewards(BaselineModel):
     }
 
     def __init__(
-        self, k: int = 10, weights: str = "uniform", validation_fraction: float = 0.2
+        self,
+        k: int = 10,
+        weights: str = "uniform",
+        validation_fraction: float = 0.2,
+        next_observations: bool = False,
     ) -> None:
         self.k = k
         self.weights = weights
         self.validation_fraction = validation_fraction
+        self.next_observations = next_observations
 
     def _fit_predict(self, X: F64, rewards: F64, lab: np.ndarray, t: Transitions) -> F64:
         if self.weights not in ("uniform", "distance"):

@@ -32,11 +32,16 @@ class GaussianLP(BaselineModel):
     }
 
     def __init__(
-        self, k: int = 32, random_state: int = 0, validation_fraction: float = 0.2
+        self,
+        k: int = 32,
+        random_state: int = 0,
+        validation_fraction: float = 0.2,
+        next_observations: bool = False,
     ) -> None:
         self.k = k
         self.random_state = random_state
         self.validation_fraction = validation_fraction
+        self.next_observations = next_observations
 
     def _fit_predict(self, X: F64, rewards: F64, lab: np.ndarray, t: Transitions) -> F64:
         from rewardprop.propagator import RewardPropagator
@@ -49,10 +54,12 @@ class GaussianLP(BaselineModel):
         gamma = 1.0 / (2.0 * sigma2)
         # one factor over all columns: method4 splits state and action; giving both the same
         # weight makes their sum the one squared distance
+        n_factors = 3 if self.next_observations else 2  # state, action (, next state)
         model = RewardPropagator(
             factors="method4",
             k=min(self.k, X.shape[0] - 1),
-            factor_weights=np.array([gamma, gamma]),
+            factor_weights=np.full(n_factors, gamma),
+            next_observations=self.next_observations,
             validation_fraction=0.0,
             random_state=self.random_state,
         )
@@ -89,8 +96,10 @@ class TGR(BaselineModel):
         config: MLPConfig | None = None,
         random_state: int = 0,
         validation_fraction: float = 0.2,
+        next_observations: bool = False,
     ) -> None:
         self.validation_fraction = validation_fraction
+        self.next_observations = next_observations
         self.unlabelled_weight = unlabelled_weight
         self.self_training_rounds = self_training_rounds
         self.config = config or MLPConfig(epochs=60, patience=8)
@@ -145,8 +154,10 @@ class PhiGCN(BaselineModel):
         lr: float = 1e-2,
         random_state: int = 0,
         validation_fraction: float = 0.2,
+        next_observations: bool = False,
     ) -> None:
         self.validation_fraction = validation_fraction
+        self.next_observations = next_observations
         self.hidden = hidden
         self.lam = lam
         self.epochs = epochs

@@ -24,9 +24,12 @@ class ZeroFill(BaselineModel):
         "value": [Interval(numbers.Real, None, None)],
     }
 
-    def __init__(self, value: float = 0.0, validation_fraction: float = 0.2) -> None:
+    def __init__(
+        self, value: float = 0.0, validation_fraction: float = 0.2, next_observations: bool = False
+    ) -> None:
         self.value = value
         self.validation_fraction = validation_fraction
+        self.next_observations = next_observations
 
     def _fit_predict(self, X: F64, rewards: F64, lab: np.ndarray, t: Transitions) -> F64:
         return np.full(int((~lab).sum()), float(self.value))
@@ -47,10 +50,12 @@ class MLPRewards(BaselineModel):
         config: MLPConfig | None = None,
         random_state: int = 0,
         validation_fraction: float = 0.2,
+        next_observations: bool = False,
     ) -> None:
         self.config = config or MLPConfig()
         self.random_state = random_state
         self.validation_fraction = validation_fraction
+        self.next_observations = next_observations
 
     def _fit_predict(self, X: F64, rewards: F64, lab: np.ndarray, t: Transitions) -> F64:
         model = train_mlp(X[lab], rewards[lab], config=self.config, seed=self.random_state)
