@@ -167,6 +167,8 @@ def test_seeds_reproduce(data: tuple[Transitions, np.ndarray], fitted: StackedRe
         ({"n_folds": 2}, "n_folds"),
         ({"n_folds": 3.0}, "n_folds"),
         ({"graph_residuals": 1}, "graph_residuals"),
+        ({"final": "best"}, "final"),
+        ({"train_subfolds": 0}, "train_subfolds"),
         ({"max_transitions": 0}, "max_transitions"),
         ({"member_params": {"mlp": 3}}, "member_params"),
         ({"validation_fraction": 1.0}, "validation_fraction"),
@@ -260,3 +262,17 @@ def test_a_slow_graph_gets_no_extra_solves(monkeypatch: pytest.MonkeyPatch) -> N
     assert est.diagnostics_["solves"] == 0
     lab = t.labelled_mask
     np.testing.assert_array_equal(est.transduction_[lab], np.asarray(t.rewards)[lab])
+
+
+@pytest.mark.parametrize("final", ["refit", "mean"])
+def test_final_refit_or_mean(data: tuple[Transitions, np.ndarray], final: str) -> None:
+    t, _ = data
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        est = fast(random_state=1, final=final, members=("train", "knn")).fit(t)
+    lab = t.labelled_mask
+    np.testing.assert_array_equal(est.transduction_[lab], np.asarray(t.rewards)[lab])
+    given = np.asarray(t.rewards)[lab]
+    assert given.min() <= est.transduction_.min() and est.transduction_.max() <= given.max()
+    uses_knn = est.chosen_ == "knn" or est.weights_.get("knn", 0.0) > 0
+    assert ("refit knn" in est.diagnostics_["seconds"]) == uses_knn

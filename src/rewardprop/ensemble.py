@@ -56,6 +56,7 @@ from rewardprop.estimator import (
     Check,
     Constraint,
     Estimator,
+    Options,
     check_params,
     check_same_data,
     fingerprint,
@@ -121,6 +122,10 @@ class StackedRewards(Estimator):
         solved this many times, each time with one part of the fold hidden and every other
         given reward known, so its OOF predictions see nearly the label density of the
         final solve (1 = the fold fit's own answer, with the whole fold hidden).
+    final : {"bag", "refit", "mean"}, default "bag"
+        The missing rewards of the MLP-like members (every member but TRAIN, whose graph is
+        re-solved with every given reward): the mean of their K fold fits (no extra fit),
+        one more fit on every given reward, or the mean of both.
     max_transitions : int or None, default 50000
         Above this many transitions only the first member is fitted (with its own held-out
         estimate), with a warning; None never degrades.
@@ -153,6 +158,7 @@ class StackedRewards(Estimator):
         "n_folds": positive_int(3),
         "graph_residuals": [BOOL],
         "train_subfolds": positive_int(1),
+        "final": [Options(("bag", "refit", "mean"))],
         "max_transitions": [NONE, *positive_int(1)],
         "member_params": [
             NONE,
@@ -168,6 +174,7 @@ class StackedRewards(Estimator):
         n_folds: int = 3,
         graph_residuals: bool = True,
         train_subfolds: int = 3,
+        final: str = "bag",
         max_transitions: int | None = MAX_TRANSITIONS,
         member_params: dict[str, dict[str, Any]] | None = None,
         validation_fraction: float = 0.2,
@@ -177,6 +184,7 @@ class StackedRewards(Estimator):
         self.n_folds = n_folds
         self.graph_residuals = graph_residuals
         self.train_subfolds = train_subfolds
+        self.final = final
         self.max_transitions = max_transitions
         self.member_params = member_params
         self.validation_fraction = validation_fraction
@@ -340,6 +348,18 @@ class StackedRewards(Estimator):
             bag[m_t, ~lab] = 0.0
             for g, ans in zip(graphs, answers, strict=True):
                 bag[m_t, ~lab] += combiner.solve(g, lab, rewards, fallback=ans)[~lab] / K
+        if self.final != "bag":
+            for m, name in enumerate(members):
+                if name == "train" or not self._uses(chosen, members, combiner, name):
+                    continue
+                t1 = time.perf_counter()
+                est = self._member(name, seed, 0.0)
+                with warnings.catch_warnings():
+                    warnings.simplefilter("ignore")  # the fold fits reported them already
+                    est.fit(t)
+                full = np.asarray(est.transduction_, dtype=np.float64)[~lab]
+                bag[m, ~lab] = full if self.final == "refit" else 0.5 * (bag[m, ~lab] + full)
+                seconds[f"refit {name}"] = time.perf_counter() - t1
         out = rewards.copy()
         out[~lab] = combiner.predict_missing(chosen, bag)
         lo, hi = float(rewards[lab].min()), float(rewards[lab].max())
