@@ -49,8 +49,11 @@ DATA = Path(__file__).parent / "data"
 STUDY_TRANSITIONS = 20_000
 
 
-def study_dataset(task: str, transitions: int = STUDY_TRANSITIONS, seed: int = 0) -> Transitions:
-    """The benchmark dataset of a task, generated once with ``make_dataset`` and cached as NPZ.
+def study_dataset(
+    task: str, transitions: int = STUDY_TRANSITIONS, seed: int = 0, folder: Path = DATA
+) -> Transitions:
+    """The benchmark dataset of a task, generated once with ``make_dataset`` and cached as NPZ
+    in ``folder`` (bench/data/ unless a smoke test asks for another).
 
     Shared by the accuracy and policy studies so both see the same transitions.
     """
@@ -59,8 +62,8 @@ def study_dataset(task: str, transitions: int = STUDY_TRANSITIONS, seed: int = 0
 
     steps = 500 if parse_task_id(task).suite == "metaworld" else 1000
     episodes = max(1, transitions // steps)
-    path = DATA / f"study_{task.replace('/', '_')}_{episodes}ep_seed{seed}.npz"
+    path = folder / f"study_{task.replace('/', '_')}_{episodes}ep_seed{seed}.npz"
     if not path.exists():
-        DATA.mkdir(exist_ok=True)
+        folder.mkdir(parents=True, exist_ok=True)
         write_dataset(make_dataset(task, episodes, seed=seed), path)
     return read_dataset(path)

@@ -13,23 +13,25 @@ and evaluate it every ``--eval-every`` steps. The methods:
 
 Each finished run is appended to bench/results/policy.csv at once (a rerun skips it); its policy,
 config and curve stay in bench/data/policy_runs/. Writes bench/results/policy.md and
-bench/results/policy_curves_<task>.png.
+bench/results/policy_curves_<task>.png (built by bench/policy_report.py).
 
     .venv/bin/python bench/policy.py --measure          # gradient steps/s, projected wall time
     .venv/bin/python bench/policy.py                    # the whole study (2 workers)
     .venv/bin/python bench/policy.py --markdown-only    # tables and plots from the CSV
+
+``--results`` and ``--data`` move the outputs and the cached datasets, rewards and runs, and
+``--transitions`` sets the dataset size: with a few steps and episodes they make the smoke test
+(tests/test_bench_policy.py).
 """
 
 from __future__ import annotations
 
 import argparse
-import json
 import math
 import shlex
 import sys
 import time
 import warnings
-from collections.abc import Sequence
 from dataclasses import dataclass
 from multiprocessing import get_context
 from pathlib import Path
@@ -37,12 +39,10 @@ from typing import Any
 
 import numpy as np
 
-from common import DATA, machine_facts, study_dataset
+from common import DATA, STUDY_TRANSITIONS, study_dataset
 from runner import CsvTable, run_jobs
 
 RESULTS = Path(__file__).parent / "results"
-REWARDS = DATA / "policy_rewards"
-RUNS = DATA / "policy_runs"
 
 #: Tasks and their label ratios (the paper's appendix).
 TASKS: dict[str, float] = {
@@ -85,6 +85,10 @@ class Job:
     steps: int
     eval_every: int
     eval_episodes: int
+    #: the dataset's size (:func:`common.study_dataset`)
+    transitions: int = STUDY_TRANSITIONS
+    #: the folder of the cached datasets, rewards (policy_rewards/) and runs (policy_runs/)
+    data: Path = DATA
 
     @property
     def algo(self) -> str:
@@ -96,16 +100,21 @@ class Job:
 
     @property
     def run_dir(self) -> Path:
-        return RUNS / _slug(self.task) / f"{self.method}_seed{self.seed}_steps{self.steps}"
+        name = f"{self.method}_seed{self.seed}_steps{self.steps}"
+        return self.data / "policy_runs" / _slug(self.task) / name
+
+    def dataset(self) -> Any:
+        """The task's study dataset (generated and cached on first use)."""
+        return study_dataset(self.task, self.transitions, folder=self.data)
 
 
 def _slug(task: str) -> str:
     return task.replace("/", "_")
 
 
-def policy_rewards(task: str, method: str, seed: int, data: Any) -> Any:
+def policy_rewards(task: str, method: str, seed: int, data: Any, folder: Path = DATA) -> Any:
     """The dataset a method's policy trains on; inferred rewards are cached per
-    (task, method, seed) so reruns skip the inference."""
+    (task, method, seed) under ``folder``/policy_rewards/ so reruns skip the inference."""
     from rewardprop.data.io import read_arrays_npz, write_arrays_npz
     from rewardprop.data.mask import mask_rewards
     from rewardprop.study import fit_scored
@@ -115,7 +124,11 @@ def policy_rewards(task: str, method: str, seed: int, data: Any) -> Any:
     masked, truth = mask_rewards(data, TASKS[task], seed)
     if method == "bc":
         return masked  # BC never reads a reward
-    path = REWARDS / f"{_slug(task)}_{method}_ratio{TASKS[task]:g}_seed{seed}_n{len(data)}.npz"
+    path = (
+        folder
+        / "policy_rewards"
+        / f"{_slug(task)}_{method}_ratio{TASKS[task]:g}_seed{seed}_n{len(data)}.npz"
+    )
     if path.exists():
         cached = read_arrays_npz(path)
         return masked.with_rewards(cached["rewards"], labelled=cached["labelled"])
@@ -135,9 +148,9 @@ def run_job(job: Job) -> dict[str, Any]:
 
     set_threads(1)
     started = time.perf_counter()
-    data = study_dataset(job.task)
+    data = job.dataset()
     t0 = time.perf_counter()
-    transitions = policy_rewards(job.task, job.method, job.seed, data)
+    transitions = policy_rewards(job.task, job.method, job.seed, data, job.data)
     reward_seconds = time.perf_counter() - t0
     trained = train_policy(
         transitions,
@@ -150,11 +163,12 @@ def run_job(job: Job) -> dict[str, Any]:
         labelled_fraction=UDS_LABELLED_FRACTION if job.method == "zero" else None,
         threads=1,
     )
+    size = "" if job.transitions == STUDY_TRANSITIONS else f", {job.transitions}"
     save_run(
         job.run_dir,
         trained,
         {
-            "dataset": f"bench.common.study_dataset({job.task!r})",
+            "dataset": f"bench.common.study_dataset({job.task!r}{size})",
             "reward_method": job.method,
             "label_ratio": TASKS[job.task],
             "reward_seconds": reward_seconds,
@@ -197,8 +211,8 @@ def run_study(jobs: list[Job], workers: int, csv_path: Path) -> list[dict[str, A
     print(f"{len(jobs) - len(todo)} of {len(jobs)} runs already in {csv_path}", flush=True)
     if not todo:
         return rows
-    for task in dict.fromkeys(j.task for j in todo):
-        study_dataset(task)  # generate once here, not in two workers at the same time
+    for job in {j.task: j for j in todo}.values():
+        job.dataset()  # generate once here, not in two workers at the same time
 
     def finished(job: Job, row: dict[str, Any]) -> None:
         rows.append(row)
@@ -216,206 +230,12 @@ def run_study(jobs: list[Job], workers: int, csv_path: Path) -> list[dict[str, A
     return rows
 
 
-# report -----------------------------------------------------------------------------------
-
-
-def _stats(values: Sequence[float]) -> tuple[float, float, int]:
-    arr = np.asarray(values, dtype=np.float64)
-    return float(arr.mean()), float(arr.std()), int(arr.size)
-
-
-def _cell(values: Sequence[float], digits: int = 1) -> str:
-    if not values:
-        return ""
-    mean, std, n = _stats(values)
-    return f"{mean:.{digits}f} ± {std:.{digits}f}" + ("" if n == 3 else f" (n={n})")
-
-
-def verdict(by: dict[tuple[str, str], list[float]], tasks: Sequence[str]) -> list[str]:
-    """The verdict paragraph, from the per-(task, method) final returns over seeds.
-
-    TRAIN matches a rival on a task when its mean return is at least the rival's, or short of
-    it by less than the larger of the two seed standard deviations.
-    """
-    wins, compared, ratios, lines = 0, 0, [], []
-    for task in tasks:
-        train = by.get((task, "train"), [])
-        rivals = {m: by[(task, m)] for m in RIVALS if by.get((task, m))}
-        if not train or len(rivals) < len(RIVALS):
-            continue
-        compared += 1
-        t_mean, t_std, _ = _stats(train)
-        lost = []
-        for m, vals in rivals.items():
-            r_mean, r_std, _ = _stats(vals)
-            if t_mean < r_mean and r_mean - t_mean >= max(t_std, r_std):
-                lost.append(LABELS.get(m, m))
-        if not lost:
-            wins += 1
-        else:
-            lines.append(f"{task} (behind {', '.join(lost)})")
-        oracle = by.get((task, "oracle"), [])
-        if oracle and _stats(oracle)[0] > 0:
-            ratios.append(100.0 * t_mean / _stats(oracle)[0])
-    if not compared:
-        return ["Not enough finished runs for a verdict yet."]
-    text = (
-        f"TRAIN matches or beats every non-oracle baseline (zero/UDS, TGR, Phi_GCN, BC) on "
-        f"{wins} of {compared} tasks (match: mean return at least the baseline's, or short of it "
-        "by less than the larger seed standard deviation)"
-    )
-    text += "." if not lines else f"; it falls behind on {', '.join(lines)}."
-    if ratios:
-        text += (
-            f" Its return averages {np.mean(ratios):.0f} % of the oracle's over "
-            f"{len(ratios)} tasks (per task: {', '.join(f'{r:.0f} %' for r in ratios)})."
-        )
-    return [text, "", *why(by, tasks)]
-
-
-def why(by: dict[tuple[str, str], list[float]], tasks: Sequence[str]) -> list[str]:
-    """What the numbers say about the cause: does the reward signal reach the policy at all
-    at this budget (spread of the CRR runs against the seed noise), and how BC compares."""
-    crr = [m for m in METHODS if m != "bc"]
-    spread, noise, bc_wins, oracle_best = [], [], 0, 0
-    for task in tasks:
-        means = [_stats(by[(task, m)])[0] for m in crr if by.get((task, m))]
-        stds = [_stats(by[(task, m)])[1] for m in crr if by.get((task, m))]
-        if len(means) < len(crr) or not by.get((task, "bc")):
-            continue
-        spread.append((max(means) - min(means)) / max(abs(np.mean(means)), 1e-9))
-        noise.append(float(np.mean(stds)) / max(abs(np.mean(means)), 1e-9))
-        bc_wins += _stats(by[(task, "bc")])[0] > max(means)
-        oracle_best += _stats(by[(task, "oracle")])[0] >= max(means)
-    if not spread:
-        return []
-    return [
-        f"Why, from the measurements: across the five CRR runs of a task (TRAIN, oracle, UDS, "
-        f"TGR, Phi_GCN rewards) the best and worst mean returns differ by "
-        f"{100 * np.median(spread):.0f} % of their mean (median over tasks), against a seed "
-        f"standard deviation of {100 * np.median(noise):.0f} %, and CRR on the *true* rewards "
-        f"is the best CRR run on only {oracle_best} of {len(spread)} tasks; BC, which needs no "
-        "critic, beats every "
-        f"CRR run on {bc_wins} of {len(spread)} tasks. At this budget the critic has not yet "
-        "turned any reward signal into a better policy, so the table cannot separate the "
-        "reward methods; it shows the pipeline working end to end, not the paper's ranking. "
-        "The datasets hold near-expert episodes (the behaviour mixture of `make-dataset`), "
-        "which is what BC exploits. Reward accuracy per method is in reward_accuracy.md."
-    ]
-
-
-def _steps_per_second(rows: Sequence[dict[str, Any]]) -> dict[str, float]:
-    """Mean measured gradient steps/s per algorithm, from the runs' config.json."""
-    rates: dict[str, list[float]] = {}
-    for r in rows:
-        job = Job(r["task"], r["reward_method"], r["seed"], r["steps"], 1, 1)
-        cfg = job.run_dir / "config.json"
-        if cfg.exists():
-            value = json.loads(cfg.read_text()).get("gradient_steps_per_second")
-            if value:
-                rates.setdefault(r["algo"], []).append(float(value))
-    return {k: float(np.mean(v)) for k, v in rates.items()}
-
-
-def write_markdown(rows: list[dict[str, Any]], args: argparse.Namespace, command: str) -> None:
-    from rewardprop.data.io import write_text
-
-    tasks = [t for t in args.tasks if any(r["task"] == t for r in rows)]
-    methods = [m for m in args.methods if any(r["reward_method"] == m for r in rows)]
-    returns: dict[tuple[str, str], list[float]] = {}
-    success: dict[tuple[str, str], list[float]] = {}
-    for r in rows:
-        if r["steps"] != args.steps:
-            continue
-        returns.setdefault((r["task"], r["reward_method"]), []).append(r["return_mean"])
-        success.setdefault((r["task"], r["reward_method"]), []).append(r["success_rate"])
-    rates = _steps_per_second([r for r in rows if r["steps"] == args.steps])
-    wall = sum(r["wall_seconds"] for r in rows if r["steps"] == args.steps)
-    header = "| task | " + " | ".join(LABELS.get(m, m) for m in methods) + " |"
-    rule = "|---|" + "---|" * len(methods)
-    lines = [
-        "# Policies trained on each method's rewards",
-        "",
-        f"Command: `{command}`",
-        "",
-        f"Machine: {machine_facts(1)}; worker processes: {args.workers}.",
-        "",
-        f"Budget: {args.steps:,} gradient steps per run (CRR, d3rlpy 2.8 defaults, batch 256; "
-        f"BC for `bc`), evaluated every {args.eval_every:,} steps (episodes per evaluation: "
-        f"{args.eval_episodes}; the run's seed seeds the evaluation episodes, so every method "
-        "meets the same goals and initial states). Cells: the final evaluation's mean return, "
-        "mean ± std over "
-        f"seeds {' '.join(map(str, args.seeds))}. Datasets: `bench/common.study_dataset(task)` "
-        "(20,000 transitions); label ratios "
-        + ", ".join(f"{t.split('/')[1]} {TASKS[t]:.0%}" for t in tasks)
-        + "; the seed picks the label mask.",
-        "",
-        "Measured gradient steps/s per run (one torch thread): "
-        + (", ".join(f"{a} {v:.1f}" for a, v in sorted(rates.items())) or "n/a")
-        + f". Total run time {wall / 60:.1f} worker-minutes.",
-        "",
-        "## Return",
-        "",
-        header,
-        rule,
-    ]
-    for task in tasks:
-        cells = [_cell(returns.get((task, m), [])) for m in methods]
-        lines.append(f"| {task} | " + " | ".join(cells) + " |")
-    mw = [t for t in tasks if t.startswith("metaworld/")]
-    if mw:
-        lines += ["", "## Success rate (Meta-World)", "", header, rule]
-        for task in mw:
-            cells = [_cell(success.get((task, m), []), 2) for m in methods]
-            lines.append(f"| {task} | " + " | ".join(cells) + " |")
-    lines += ["", "## Verdict", "", *verdict(returns, tasks), ""]
-    lines += [
-        "Learning curves (mean over seeds, band ± std): "
-        + ", ".join(f"`policy_curves_{_slug(t)}.png`" for t in tasks),
-        "",
-    ]
-    write_text(args.results / "policy.md", "\n".join(lines))
-
-
-def plot_curves(args: argparse.Namespace) -> None:
-    from rewardprop.plots import plot_learning_curves
-    from rewardprop.rl.training import CURVE_CSV, read_curve
-
-    for task in args.tasks:
-        returns: dict[str, tuple[np.ndarray, np.ndarray]] = {}
-        success: dict[str, np.ndarray] = {}
-        steps: np.ndarray | None = None
-        for method in args.methods:
-            curves = []
-            for seed in args.seeds:
-                job = Job(task, method, seed, args.steps, args.eval_every, args.eval_episodes)
-                if (job.run_dir / CURVE_CSV).exists():
-                    curves.append(read_curve(job.run_dir / CURVE_CSV))
-            if not curves or len({len(c) for c in curves}) != 1:
-                continue
-            steps = np.array([p.step for p in curves[0]], dtype=np.float64)
-            ret = np.array([[p.return_mean for p in c] for c in curves])
-            returns[LABELS.get(method, method)] = (ret.mean(axis=0), ret.std(axis=0))
-            succ = np.array([[p.success_rate for p in c] for c in curves])
-            success[LABELS.get(method, method)] = succ.mean(axis=0)
-        if steps is None:
-            continue
-        has_success = task.startswith("metaworld/")
-        plot_learning_curves(
-            args.results / f"policy_curves_{_slug(task)}.png",
-            steps,
-            returns,
-            task,
-            success=success if has_success else None,
-        )
-
-
 def measure(task: str, steps: int, args: argparse.Namespace) -> None:
     """Time CRR's gradient steps and one evaluation episode; project the study's wall time."""
     from rewardprop.rl.evaluation import evaluate_policy
     from rewardprop.rl.training import train_policy
 
-    data = study_dataset(task)
+    data = study_dataset(task, args.transitions, folder=args.data)
     trained = train_policy(data, "crr", steps, seed=0, threads=1)
     t0 = time.perf_counter()
     evaluate_policy(trained.algo, task, 1, seed=0)
@@ -436,7 +256,8 @@ def measure(task: str, steps: int, args: argparse.Namespace) -> None:
     )
 
 
-def main(argv: list[str] | None = None) -> int:
+def parser() -> argparse.ArgumentParser:
+    """The options; the defaults run the committed study into bench/results/ and bench/data/."""
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--steps", type=int, default=STEPS, help="gradient steps per run")
     ap.add_argument("--eval-every", type=int, default=EVAL_EVERY)
@@ -453,6 +274,21 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument(
         "--results", type=Path, default=RESULTS, help="folder for policy.csv, .md and the plots"
     )
+    ap.add_argument(
+        "--data", type=Path, default=DATA,
+        help="folder for the cached datasets, inferred rewards (policy_rewards/) and runs "
+        "(policy_runs/)",
+    )  # fmt: skip
+    ap.add_argument(
+        "--transitions", type=int, default=STUDY_TRANSITIONS,
+        help="transitions per task dataset (whole episodes: 500 per Meta-World episode, 1000 "
+        "per dm_control one)",
+    )  # fmt: skip
+    return ap
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = parser()
     args = ap.parse_args(argv)
     csv_path = args.results / "policy.csv"
     if args.steps % args.eval_every:
@@ -470,12 +306,23 @@ def main(argv: list[str] | None = None) -> int:
         rows = results_table(csv_path).read()
     else:
         jobs = [
-            Job(t, m, s, args.steps, args.eval_every, args.eval_episodes)
+            Job(
+                t,
+                m,
+                s,
+                args.steps,
+                args.eval_every,
+                args.eval_episodes,
+                args.transitions,
+                args.data,
+            )
             for t in args.tasks
             for m in args.methods
             for s in args.seeds
         ]
         rows = run_study(jobs, max(1, args.workers), csv_path)
+    from policy_report import plot_curves, write_markdown
+
     write_markdown(rows, args, command.rstrip())
     plot_curves(args)
     finite = [r for r in rows if math.isfinite(r["return_mean"])]
