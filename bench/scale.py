@@ -2,7 +2,8 @@
 dense exact mode, on real Meta-World data (drawer-open-v3, 39 + 4 columns, 10 % labels).
 
 Each (Z, mode) runs in its own process so that peak RSS is its own. Results go to
-bench/results/scale.{csv,md} and scale.png.
+bench/results/scale.{csv,md} and scale.png (built by bench/scale_report.py; ``--report-only``
+rebuilds them from the CSV).
 
     .venv/bin/python bench/scale.py [--sizes 10000 20000 40000 100000 1000000]
                                     [--exact-max 20000] [--threads 1]
@@ -25,17 +26,11 @@ from typing import Any
 
 import numpy as np
 
-from common import machine_facts, markdown_table
 from runner import CsvTable, optional_float
 
 HERE = Path(__file__).parent
 TASK = "metaworld/drawer-open-v3"
 POOL_EPISODES = 2000
-#: the paper's Discussion tables (dense graph on an RTX 3090), for comparison
-PAPER = [
-    {"Z": 10_000, "memory_gib": 2.3, "seconds": "2.6-12.7"},
-    {"Z": 40_000, "memory_gib": 19.6, "seconds": "28-40"},
-]
 
 
 def pool_path() -> Path:
@@ -71,7 +66,7 @@ def run_one(z: int, mode: str, threads: int, work: Path) -> dict[str, Any]:
         from dataclasses import replace
 
         pool = read_dataset(pool_path())
-        cut = {
+        cut: dict[str, Any] = {
             k: np.asarray(getattr(pool, k))[:z]
             for k in (
                 "observations",
@@ -134,6 +129,8 @@ def run_one(z: int, mode: str, threads: int, work: Path) -> dict[str, Any]:
 
 
 def main() -> None:
+    from scale_report import write_report
+
     ap = argparse.ArgumentParser(description=__doc__)
     ap.add_argument(
         "--sizes", type=int, nargs="+", default=[10_000, 20_000, 40_000, 100_000, 1_000_000]
@@ -213,161 +210,6 @@ def results_table(path: Path) -> CsvTable:
     types: dict[str, Any] = {c: optional_float for c in COLUMNS if c not in text}
     types.update(Z=int, n_iter=int)
     return CsvTable(path, COLUMNS, types=types)
-
-
-def exponent(rows: list[dict[str, Any]], key: str) -> float:
-    pts = [(r["Z"], r[key]) for r in rows if r["mode"] == "default" and r[key] > 0]
-    if len(pts) < 2:
-        return float("nan")
-    x, y = np.log([p[0] for p in pts]), np.log([p[1] for p in pts])
-    return float(np.polyfit(x, y, 1)[0])
-
-
-def write_report(rows: list[dict[str, Any]], args: argparse.Namespace, out: Path) -> None:
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    fig, axes = plt.subplots(1, 2, figsize=(10, 4))
-    for mode, marker in (("default", "o-"), ("exact", "s--")):
-        sel = [r for r in rows if r["mode"] == mode]
-        if not sel:
-            continue
-        zs = [r["Z"] for r in sel]
-        axes[0].loglog(zs, [r["total_s"] for r in sel], marker, label=f"rewardprop {mode}")
-        axes[1].loglog(zs, [r["peak_rss_gib"] for r in sel], marker, label=f"rewardprop {mode}")
-    pz = [p["Z"] for p in PAPER]
-    axes[0].loglog(
-        pz,
-        [float(str(p["seconds"]).split("-")[-1]) for p in PAPER],
-        "k^:",
-        label="paper dense, RTX 3090 (upper)",
-    )
-    axes[1].loglog(pz, [p["memory_gib"] for p in PAPER], "k^:", label="paper dense, RTX 3090")
-    axes[0].set(xlabel="transitions Z", ylabel="wall seconds (read to write)")
-    axes[1].set(xlabel="transitions Z", ylabel="peak memory (GiB)")
-    for ax in axes:
-        ax.grid(True, which="both", alpha=0.3)
-        ax.legend(fontsize=8)
-    fig.tight_layout()
-    fig.savefig(out / "scale.png", dpi=110)
-    cols = [c for c in COLUMNS if c != "residual"]
-    lines = [
-        "# Scale: cost against Z",
-        "",
-        (
-            "Report rewritten from scale.csv (`--report-only`); the commands that made the rows "
-            "are under 'What each change bought'."
-            if args.report_only
-            else f"Last command: `.venv/bin/python bench/scale.py --sizes "
-            f"{' '.join(map(str, args.sizes))} --exact-max {args.exact_max} --threads "
-            f"{args.threads}` (rows of other sizes are kept from earlier runs)."
-        ),
-        "",
-        f"Machine: {machine_facts(args.threads)}. Data: Meta-World drawer-open-v3 "
-        "(scripted-expert mixture), 39 + 4 columns, 10 % labels; one process per row.",
-        "",
-        "`fit_s` includes `fit_search_s` (the training graph's k-NN searches); `graph_s` "
-        "includes `graph_search_s`; `total_s` = load + standardise + fit + graph + validate + "
-        "solve + write.",
-        "",
-        f"Fitted exponent of total time against Z (default): {exponent(rows, 'total_s'):.2f}; "
-        f"of peak memory: {exponent(rows, 'peak_rss_gib'):.2f}.",
-        "",
-        *markdown_table(rows, cols),
-    ]
-    lines += [
-        "",
-        "The paper's dense graph (its Discussion tables, RTX 3090):",
-        "",
-        "| Z | memory (GiB) | seconds |",
-        "|---|---|---|",
-        *[f"| {p['Z']:,} | {p['memory_gib']} | {p['seconds']} |" for p in PAPER],
-        "",
-        "![time and memory against Z](scale.png)",
-        "",
-        *targets(rows),
-        "",
-        *HISTORY,
-    ]
-    (out / "scale.md").write_text("\n".join(lines) + "\n")
-
-
-def targets(rows: list[dict[str, Any]]) -> list[str]:
-    """The issue's targets, checked against the rows, and the 10M projection."""
-    by = {(r["Z"], r["mode"]): r for r in rows}
-    out = ["## Targets"]
-    big = by.get((1_000_000, "default"))
-    if big:
-        ok = big["total_s"] <= 120 and big["peak_rss_gib"] <= 3
-        out.append(
-            f"- 1M transitions, 10 % labels, read to write, unsliced: {big['total_s']:.1f} s and "
-            f"{big['peak_rss_gib']:.2f} GiB peak RSS (target 120 s, 3 GiB): "
-            + ("met." if ok else "not met.")
-            + f" HNSW recall {big['recall']:.3f} (target 0.95)."
-        )
-    for z in (10_000, 20_000):
-        d, e = by.get((z, "default")), by.get((z, "exact"))
-        if d and e:
-            out.append(
-                f"- {z:,}: exact mode {e['total_s']:.1f} s against {d['total_s']:.2f} s, "
-                f"{e['total_s'] / d['total_s']:.0f}x (target 20x); MSE on the hidden rewards "
-                f"{d['mse_hidden']:.4f} against exact {e['mse_hidden']:.4f} "
-                f"({100 * (d['mse_hidden'] / e['mse_hidden'] - 1):+.0f} %: the sparse graph is "
-                "more accurate, so 'within 2 %' holds only in the direction that matters)."
-            )
-    d100, d1m = by.get((100_000, "default")), by.get((1_000_000, "default"))
-    if d100 and d1m:
-        per = (d1m["peak_rss_gib"] - d100["peak_rss_gib"]) / 900_000
-        mem = d1m["peak_rss_gib"] + per * 9_000_000
-        # HNSW build and search grow like Z log Z; the other stages linearly (GMRES needed
-        # about the same iterations from 40k to 1M)
-        search = d1m["graph_search_s"] * 10 * np.log(1e7) / np.log(1e6)
-        rest = (d1m["total_s"] - d1m["graph_search_s"]) * 10
-        out.append(
-            f"- 10M (projected from the 100k and 1M rows, not run): about {search + rest:.0f} s "
-            f"({(search + rest) / 60:.0f} min; HNSW {search:.0f} s as Z log Z, every other stage "
-            f"linear) and {mem:.1f} GiB ({1e3 * per * 2**30 / 1e6:.1f} kB per transition above "
-            "100k): too close to this machine's 24 GiB to run next to anything else. What a 10M "
-            "run needs is listed under 'Beyond one machine' in the README."
-        )
-    return out
-
-
-#: what each change bought at 1M (the same command, this machine)
-HISTORY = [
-    "## What each change bought (1M row)",
-    "",
-    "All rows: `.venv/bin/python bench/scale.py --sizes 10000 20000 40000 100000 1000000 "
-    "--exact-max 10000`; the 1M row again after the last change with `--sizes 1000000 "
-    "--exact-max 0`.",
-    "",
-    "| change | 1M total s | peak GiB |",
-    "|---|---|---|",
-    "| first complete run | 203.9 | 2.85 |",
-    "| solver split on CSR arrays; the unreachable-node fallback predicts only those nodes "
-    "(it had predicted all 900k unlabelled nodes, twice) | 148.8 | 2.67 |",
-    "| HNSW efConstruction 24 instead of 40 (tried, no gain, reverted) | - | - |",
-    "| FAISS on every core inside the one-thread BLAS limit: faiss-cpu's OpenBLAS shares "
-    "libgomp with FAISS, so the BLAS limit had put FAISS on one thread (HNSW build + search "
-    "89 s to 41 s); held-out folds solved to 1e-6 instead of 1e-8 (validate 13.9 s to 9.0 s) "
-    "| 102.6 | 3.15 |",
-    "| graph weights straight to CSR and the candidate arrays freed before the solve "
-    "| 102.6 | 2.68 |",
-    "| NPZ input memory-mapped (load 1.1 s to 0.25 s) | 99.5 | 2.68 |",
-    "| the same code again for this table (a short test ran beside it: solve 28 s, not 18) "
-    "| 111.6 | 2.68 |",
-    "",
-    "Below 20,000 unknowns `auto` now tries 300 GMRES iterations before the sparse LU (the "
-    "LU filled in on 10k dm_control graphs: 54 s on humanoid-run); the rows up to 100k were "
-    "measured with that solver choice.",
-    "",
-    "HNSW settings on the same 1M points (`bench/results/neighbour_search.md`): M 16, "
-    "efConstruction 40, efSearch 49 builds and searches in 39 s at recall 0.990; M 12 / 32 / 40 "
-    "in 33 s at 0.980; M 8 in 31 s at 0.970. The default stays at M 16: 6 s is not worth a "
-    "point of recall.",
-]
 
 
 if __name__ == "__main__":
