@@ -75,7 +75,7 @@ def summarise(tasks: list[str], args: argparse.Namespace) -> None:
     if opt_rows:
         lines += _options(tasks, ob)
     lines += ["## The paper's claims on our data", ""]
-    lines += claims(tasks, by, ratios, var, diag, ob)
+    lines += claims(tasks, by, ratios, diag, ob)
     _scatter_plots(tasks)
     lines += [
         "Plots: `reward_accuracy_ratio_heatmap.png`, `reward_accuracy_norm_heatmap.png`, "
@@ -324,7 +324,9 @@ def _scatter_plots(tasks: list[str]) -> None:
                 preds[m] = z["pred"]
                 true = z["true"]
         if true is not None and "train" in preds:
-            show = {m: preds[m] for m in ("train", "mlp", "knn", "tgr") if m in preds}
+            show: dict[str, np.ndarray] = {
+                m: preds[m] for m in ("train", "mlp", "knn", "tgr") if m in preds
+            }
             plot_pred_vs_true(
                 RESULTS / f"reward_accuracy_scatter_{t.replace('/', '_')}.png",
                 true,
@@ -356,149 +358,170 @@ def _train_grid(
 
 def claims(
     tasks: list[str],
-    by: dict[tuple[Any, ...], list[float]],
+    by: Grid,
     ratios: list[float],
-    var: dict[str, float],
     diag: list[dict[str, Any]],
     opt: dict[tuple[str, str], list[float]],
 ) -> list[str]:
-    out = []
-    # 1. MSE falls with the label ratio
+    """The paper's claims, each checked against the rows: one bullet per claim."""
+    out = [
+        *_claim_ratio(tasks, by, ratios),
+        *_claim_norm(tasks, by),
+        *_claim_norm_blocks(opt),
+        *_claim_factorisation(tasks, by),
+    ]
+    if diag:
+        out += [*_claim_range(diag), *_claim_fixed_point(diag), *_held_out_honesty(diag)]
+    out.append("")
+    return out
+
+
+def _train_means(
+    by: Grid, task: str, cells: dict[Any, tuple[float, float, str]]
+) -> dict[Any, float]:
+    """TRAIN's mean MSE on a task per key of ``cells`` (key -> (ratio, norm, factorisation)),
+    in the order of ``cells``, for the cells that have rows."""
+    means = {k: by.get((task, "train", *c)) for k, c in cells.items()}
+    return {k: float(np.mean(v)) for k, v in means.items() if v}
+
+
+def _claim_ratio(tasks: list[str], by: Grid, ratios: list[float]) -> list[str]:
+    """1. MSE falls with the label ratio."""
     mono = 0
     drops = []
     for t in tasks:
-        m = [
-            np.mean(by[(t, "train", q, 2.0, "method1")])
-            for q in ratios
-            if by.get((t, "train", q, 2.0, "method1"))
-        ]
+        m = list(_train_means(by, t, {q: (q, 2.0, "method1") for q in ratios}).values())
         if len(m) == len(ratios):
             drops.append(m[-1] / m[0])
             if all(b <= a * 1.05 for a, b in itertools.pairwise(m)):
                 mono += 1
-    if drops:
-        out.append(
-            f"- **MSE falls as the label ratio grows**: holds on {mono} of {len(drops)} tasks "
-            f"monotonically (within 5 % noise); the MSE at {ratios[-1]:.0%} is "
-            f"{np.median(drops):.2f}x the MSE at {ratios[0]:.0%} (median over tasks). "
-            + (
-                "Verdict: confirmed."
-                if mono >= 0.8 * len(drops)
-                else "Verdict: mostly, not always."
-            )
-        )
-    # 2. the norm matters little
+    if not drops:
+        return []
+    return [
+        f"- **MSE falls as the label ratio grows**: holds on {mono} of {len(drops)} tasks "
+        f"monotonically (within 5 % noise); the MSE at {ratios[-1]:.0%} is "
+        f"{np.median(drops):.2f}x the MSE at {ratios[0]:.0%} (median over tasks). "
+        + ("Verdict: confirmed." if mono >= 0.8 * len(drops) else "Verdict: mostly, not always.")
+    ]
+
+
+def _claim_norm(tasks: list[str], by: Grid) -> list[str]:
+    """2. The norm matters little (per-column factors)."""
     spreads = []
+    best_p: dict[float, int] = defaultdict(int)
     for t in tasks:
-        m = [
-            np.mean(by[(t, "train", 0.1, p, "method1")])
-            for p in NORMS
-            if by.get((t, "train", 0.1, p, "method1"))
-        ]
+        m = _train_means(by, t, {p: (0.1, p, "method1") for p in NORMS})
         if len(m) == len(NORMS):
-            spreads.append(max(m) / min(m))
-    if spreads:
-        best_p = defaultdict(int)
-        for t in tasks:
-            m = {
-                p: np.mean(by[(t, "train", 0.1, p, "method1")])
-                for p in NORMS
-                if by.get((t, "train", 0.1, p, "method1"))
-            }
-            if len(m) == len(NORMS):
-                best_p[min(m, key=lambda p: m[p])] += 1
-        out.append(
-            f"- **The norm matters little**: worst/best MSE over p in {list(NORMS)} is "
-            f"{np.median(spreads):.2f}x (median over tasks, max {max(spreads):.2f}x); best p: "
-            + ", ".join(f"{p:g} on {c}" for p, c in sorted(best_p.items()))
-            + ". With one factor per column every factor is one-dimensional and |x|^p^(1/p) "
-            "= |x| for every p, so only the candidate search differs (p != 2 re-ranks 2k "
-            "candidates). Verdict for per-column factors: "
-            + ("confirmed (within 10 %)." if np.median(spreads) < 1.1 else "the norm does matter.")
-        )
-    block = defaultdict(dict)
+            spreads.append(max(m.values()) / min(m.values()))
+            best_p[min(m, key=lambda p: m[p])] += 1
+    if not spreads:
+        return []
+    return [
+        f"- **The norm matters little**: worst/best MSE over p in {list(NORMS)} is "
+        f"{np.median(spreads):.2f}x (median over tasks, max {max(spreads):.2f}x); best p: "
+        + ", ".join(f"{p:g} on {c}" for p, c in sorted(best_p.items()))
+        + ". With one factor per column every factor is one-dimensional and |x|^p^(1/p) "
+        "= |x| for every p, so only the candidate search differs (p != 2 re-ranks 2k "
+        "candidates). Verdict for per-column factors: "
+        + ("confirmed (within 10 %)." if np.median(spreads) < 1.1 else "the norm does matter.")
+    ]
+
+
+def _claim_norm_blocks(opt: dict[tuple[str, str], list[float]]) -> list[str]:
+    """2b. The norm on the preset blocks (multi-column factors), from the option rows."""
+    block: dict[str, dict[str, float]] = defaultdict(dict)
     for (t, o), v in opt.items():
         if o == "preset_blocks" or o.startswith("preset_blocks_p"):
             block[t][o] = float(np.mean(v))
     bs = [max(m.values()) / min(m.values()) for m in block.values() if len(m) == 4]
-    if bs:
-        out.append(
-            f"- On the preset blocks (multi-column factors, where p does change rho), worst/best "
-            f"MSE over the four norms is {np.median(bs):.2f}x (median over {len(bs)} tasks, max "
-            f"{max(bs):.2f}x). Verdict: "
-            + ("confirmed (within 10 %)." if np.median(bs) < 1.1 else "the norm does matter.")
-        )
-    # 3. method1 beats the others
+    if not bs:
+        return []
+    return [
+        f"- On the preset blocks (multi-column factors, where p does change rho), worst/best "
+        f"MSE over the four norms is {np.median(bs):.2f}x (median over {len(bs)} tasks, max "
+        f"{max(bs):.2f}x). Verdict: "
+        + ("confirmed (within 10 %)." if np.median(bs) < 1.1 else "the norm does matter.")
+    ]
+
+
+def _claim_factorisation(tasks: list[str], by: Grid) -> list[str]:
+    """3. Method 1 beats the other factorisations."""
     fac_best: dict[str, int] = defaultdict(int)
     n_fac = 0
     for t in tasks:
-        m = {
-            f: np.mean(by[(t, "train", 0.1, 2.0, f)])
-            for f in FACTORISATIONS
-            if by.get((t, "train", 0.1, 2.0, f))
-        }
+        m = _train_means(by, t, {f: (0.1, 2.0, f) for f in FACTORISATIONS})
         if len(m) == len(FACTORISATIONS):
             n_fac += 1
             fac_best[min(m, key=lambda f: m[f])] += 1
-    if n_fac:
-        out.append(
-            "- **Method 1 beats Methods 2, 3 and 4**: lowest MSE on "
-            + ", ".join(f"{f} {fac_best.get(f, 0)}" for f in FACTORISATIONS)
-            + f" of {n_fac} tasks. Verdict: "
-            + (
-                "confirmed."
-                if fac_best.get("method1", 0) >= 0.8 * n_fac
-                else "not confirmed on most tasks."
-                if fac_best.get("method1", 0) < 0.5 * n_fac
-                else "partly confirmed."
-            )
+    if not n_fac:
+        return []
+    wins = fac_best.get("method1", 0)
+    verdict = (
+        "confirmed."
+        if wins >= 0.8 * n_fac
+        else "not confirmed on most tasks."
+        if wins < 0.5 * n_fac
+        else "partly confirmed."
+    )
+    return [
+        "- **Method 1 beats Methods 2, 3 and 4**: lowest MSE on "
+        + ", ".join(f"{f} {fac_best.get(f, 0)}" for f in FACTORISATIONS)
+        + f" of {n_fac} tasks. Verdict: {verdict}"
+    ]
+
+
+def _claim_range(diag: list[dict[str, Any]]) -> list[str]:
+    """4. Inferred rewards stay within the range of the given ones (before the clip)."""
+    viol = [float(d["bound_violation"]) for d in diag]
+    width = [float(d["given_max"]) - float(d["given_min"]) for d in diag]
+    rel_all = np.array([v / w if w > 0 else 0.0 for v, w in zip(viol, width, strict=True)])
+    rel_v = max(rel_all)
+    n_big = int(np.sum(rel_all > 1e-6))
+    return [
+        f"- **Inferred rewards stay within the range of the given ones**: the output always "
+        f"does (it is clipped to the given range). Before the clip, the solver's answer left "
+        f"the range by more than 1e-6 of it in {n_big} of {len(diag)} TRAIN runs, by at most "
+        f"{rel_v:.2e} of the range. "
+        + (
+            "Verdict: confirmed (the maximum principle; the excursions are the solver's tolerance)."
+            if n_big == 0
+            else "Verdict: holds for the exact solution, not always for the computed one: "
+            "where the learned weights make rows nearly one-hot (edge weights down to "
+            "1e-263 on window-open), the sparse LU is accurate to a 1e-15 residual yet its "
+            "answer is rounding noise for a few nodes. An absorption check that sends such "
+            "nodes to the fallback was tried and made the one case measured worse (MSE "
+            "0.161 to 0.212), so it was not kept."
         )
-    # 4. within range, 5. fixed point
-    if diag:
-        viol = [float(d["bound_violation"]) for d in diag]
-        width = [float(d["given_max"]) - float(d["given_min"]) for d in diag]
-        rel_v = max(v / w if w > 0 else 0.0 for v, w in zip(viol, width, strict=True))
-        rel_all = np.array([v / w if w > 0 else 0.0 for v, w in zip(viol, width, strict=True)])
-        n_big = int(np.sum(rel_all > 1e-6))
-        out.append(
-            f"- **Inferred rewards stay within the range of the given ones**: the output always "
-            f"does (it is clipped to the given range). Before the clip, the solver's answer left "
-            f"the range by more than 1e-6 of it in {n_big} of {len(diag)} TRAIN runs, by at most "
-            f"{rel_v:.2e} of the range. "
-            + (
-                "Verdict: confirmed (the maximum principle; the excursions are the solver's "
-                "tolerance)."
-                if n_big == 0
-                else "Verdict: holds for the exact solution, not always for the computed one: "
-                "where the learned weights make rows nearly one-hot (edge weights down to "
-                "1e-263 on window-open), the sparse LU is accurate to a 1e-15 residual yet its "
-                "answer is rounding noise for a few nodes. An absorption check that sends such "
-                "nodes to the fallback was tried and made the one case measured worse (MSE "
-                "0.161 to 0.212), so it was not kept."
-            )
-        )
-        res = [float(d["residual"]) for d in diag]
-        unreach = sum(int(d["n_unreachable"]) for d in diag)
-        solvers = sorted({d["solver"] for d in diag})
-        out.append(
-            f"- **The iteration reaches the fixed point**: every solve of {len(diag)} ended with a "
-            f"relative residual at most {max(res):.1e} (solvers: {', '.join(solvers)}); "
-            f"{unreach} unlabelled nodes in all runs had no path to a label (for them the fixed "
-            "point is not unique; they got the inductive fallback). Verdict: confirmed where "
-            "every node reaches a label."
-        )
-        ho = [
-            (float(d["heldout_mse"]), float(d["true_mse"]))
-            for d in diag
-            if d["option"] in ("", "default") and d["heldout_mse"] not in ("", "nan")
-        ]
-        ho = [(a, b) for a, b in ho if np.isfinite(a) and b > 0]
-        if ho:
-            q = np.array([a / b for a, b in ho])
-            out.append(
-                f"- Honesty of the held-out estimate (one fold, {len(ho)} runs): held-out / true "
-                f"MSE median {np.median(q):.2f}, 10-90 % range {np.quantile(q, 0.1):.2f}-"
-                f"{np.quantile(q, 0.9):.2f}."
-            )
-    out.append("")
-    return out
+    ]
+
+
+def _claim_fixed_point(diag: list[dict[str, Any]]) -> list[str]:
+    """5. The iteration reaches the fixed point."""
+    res = [float(d["residual"]) for d in diag]
+    unreach = sum(int(d["n_unreachable"]) for d in diag)
+    solvers = sorted({d["solver"] for d in diag})
+    return [
+        f"- **The iteration reaches the fixed point**: every solve of {len(diag)} ended with a "
+        f"relative residual at most {max(res):.1e} (solvers: {', '.join(solvers)}); "
+        f"{unreach} unlabelled nodes in all runs had no path to a label (for them the fixed "
+        "point is not unique; they got the inductive fallback). Verdict: confirmed where "
+        "every node reaches a label."
+    ]
+
+
+def _held_out_honesty(diag: list[dict[str, Any]]) -> list[str]:
+    """Held-out / true MSE of the default runs with a held-out estimate."""
+    ho = [
+        (float(d["heldout_mse"]), float(d["true_mse"]))
+        for d in diag
+        if d["option"] in ("", "default") and d["heldout_mse"] not in ("", "nan")
+    ]
+    ho = [(a, b) for a, b in ho if np.isfinite(a) and b > 0]
+    if not ho:
+        return []
+    q = np.array([a / b for a, b in ho])
+    return [
+        f"- Honesty of the held-out estimate (one fold, {len(ho)} runs): held-out / true "
+        f"MSE median {np.median(q):.2f}, 10-90 % range {np.quantile(q, 0.1):.2f}-"
+        f"{np.quantile(q, 0.9):.2f}."
+    ]
