@@ -363,7 +363,10 @@ def test_clone_and_pickle_every_method(method: str) -> None:
     est = make_method(method, random_state=3)
     twin = clone(est)
     assert type(twin) is type(est)
-    assert twin.get_params(deep=False).keys() == est.get_params(deep=False).keys()
+    ours, theirs = est.get_params(deep=False), twin.get_params(deep=False)
+    assert ours.keys() == theirs.keys()
+    for name, value in ours.items():
+        assert repr(theirs[name]) == repr(value), name  # equal values (configs by value)
     assert repr(twin) == repr(est)
     t, _ = smooth_dataset(n=150, label_ratio=0.3, seed=7)
     with warnings.catch_warnings():
