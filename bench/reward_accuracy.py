@@ -41,6 +41,8 @@ RESULTS = Path(__file__).parent / "results"
 CSV_MAIN = RESULTS / "reward_accuracy.csv"
 CSV_OPTIONS = RESULTS / "reward_accuracy_options.csv"
 CSV_DIAG = RESULTS / "reward_accuracy_diagnostics.csv"
+#: the default's own held-out estimate against the truth, and what it chose, per run
+CSV_DEFAULT = RESULTS / "reward_accuracy_default.csv"
 PREDS = DATA / "accuracy_preds"
 TRANSITIONS = 10_000
 
@@ -58,7 +60,13 @@ METAWORLD = (
 )
 DMC = ("cheetah-run", "walker-walk", "fish-swim", "humanoid-run", "cartpole-swingup")
 TASKS = tuple(f"metaworld/{t}" for t in METAWORLD) + tuple(f"dmc/{t}" for t in DMC)
-METHODS = ("train", "knn", "mlp", "gaussian_lp", "zero", "tgr", "phi_gcn")
+#: the default of ``infer`` (``rewardprop.DEFAULT_METHOD``)
+DEFAULT = "stack"
+BASELINES = ("knn", "mlp", "gaussian_lp", "zero", "tgr", "phi_gcn")
+#: the baselines again with ``next_observations`` (the state after the step, on which both
+#: simulators compute the reward): ``<method>+next``
+NEXT_BASELINES = tuple(f"{m}+next" for m in BASELINES if m != "zero")
+METHODS = ("train", *BASELINES, DEFAULT, *NEXT_BASELINES)
 RATIOS = (0.01, 0.05, 0.1, 0.15, 0.2)
 NORMS = (1.0, 1.5, 2.0, 2.5)
 FACTORISATIONS = ("method1", "method2", "method3", "method4")
@@ -133,13 +141,19 @@ Job = dict[str, Any]
 
 
 # ----------------------------------------------------------------------------------------
-def jobs(kind: str, tasks: Iterable[str], ratios: Iterable[float], seeds: list[int]) -> list[Job]:
+def jobs(
+    kind: str,
+    tasks: Iterable[str],
+    ratios: Iterable[float],
+    seeds: list[int],
+    methods: Iterable[str] = METHODS,
+) -> list[Job]:
     out: list[Job] = []
     for task in tasks:
         for seed in seeds:
             if kind == "grid":
                 for ratio in ratios:
-                    for m in METHODS:
+                    for m in methods:
                         out.append(_job(task, m, ratio, seed))
             elif kind == "ablation":
                 for norm in NORMS:
@@ -187,6 +201,17 @@ def key(row: dict[str, Any]) -> tuple[str, ...]:
 MAIN_TABLE = CsvTable(CSV_MAIN, COLS, key=key)
 OPTIONS_TABLE = CsvTable(CSV_OPTIONS, OPTION_COLS, key=key)
 DIAG_TABLE = CsvTable(CSV_DIAG, DIAG_COLS)
+DEFAULT_COLS = (
+    "task",
+    "label_ratio",
+    "seed",
+    "heldout_mse",
+    "true_mse",
+    "chosen",
+    "outer_choices",
+    "seconds",
+)
+DEFAULT_TABLE = CsvTable(CSV_DEFAULT, DEFAULT_COLS)
 
 
 # ----------------------------------------------------------------------------------------
@@ -214,6 +239,9 @@ def run_job(job: Job, transitions: int) -> tuple[Job, dict[str, Any], dict[str, 
         _DATASETS[task] = study_dataset(task, transitions)
     seed = int(job["seed"])
     params: dict[str, Any] = {}
+    method, _, variant = str(job["method"]).partition("+")
+    if variant == "next":
+        params["next_observations"] = True
     if job["method"] == "train":
         # one held-out fold: the estimate is kept as a diagnostic, five would triple the solves
         params = {
@@ -224,13 +252,15 @@ def run_job(job: Job, transitions: int) -> tuple[Job, dict[str, Any], dict[str, 
             "norm": job["norm"],
         }
     # the baselines fit on every label: the study scores the hidden rewards directly
+    # the default keeps its own (nested) estimate: it is what the study checks against truth
+    own_estimate = job["method"] in ("train", DEFAULT)
     result = masked_run(
         _DATASETS[task],
-        job["method"],
+        method,
         float(job["label_ratio"]),
         seed,
         params,
-        validation_fraction=None if job["method"] == "train" else 0.0,
+        validation_fraction=None if own_estimate else 0.0,
     )
     row = {
         **{c: job[c] for c in ("task", "method", "label_ratio", "seed", "norm", "factorization")},
@@ -241,7 +271,20 @@ def run_job(job: Job, transitions: int) -> tuple[Job, dict[str, Any], dict[str, 
         "n_unlabelled": result.n_unlabelled,
         "seconds": round(result.seconds, 3),
     }
-    diag = _diagnostics(job, result) if job["method"] == "train" else None
+    diag: dict[str, Any] | None = None
+    if job["method"] == "train":
+        diag = _diagnostics(job, result)
+    elif job["method"] == DEFAULT:
+        model = result.model
+        outer = getattr(model, "diagnostics_", {}).get("outer_folds", [])
+        diag = {
+            **{c: job[c] for c in ("task", "label_ratio", "seed")},
+            "heldout_mse": model.validation_["mse"],
+            "true_mse": result.mse,
+            "chosen": getattr(model, "chosen_", ""),
+            "outer_choices": " ".join(str(o["chosen"]) for o in outer),
+            "seconds": round(result.seconds, 3),
+        }
     _save_predictions(job, result)
     return job, row, diag
 
@@ -293,7 +336,7 @@ def run(todo: list[Job], transitions: int, workers: int) -> None:
         _, row, diag = result
         (OPTIONS_TABLE if job["option"] else MAIN_TABLE).append(row)
         if diag is not None:
-            DIAG_TABLE.append(diag)
+            (DEFAULT_TABLE if job["method"] == DEFAULT else DIAG_TABLE).append(diag)
         count += 1
         el = time.perf_counter() - t0
         print(
@@ -319,6 +362,9 @@ def main() -> None:
         default=["grid", "ablation", "options"],
         choices=["grid", "ablation", "options"],
     )
+    ap.add_argument(
+        "--methods", nargs="+", default=list(METHODS), choices=METHODS, help="grid methods"
+    )
     ap.add_argument("--transitions", type=int, default=TRANSITIONS)
     ap.add_argument("--workers", type=int, default=2)
     ap.add_argument("--markdown-only", action="store_true")
@@ -331,7 +377,9 @@ def main() -> None:
         todo = []
         for kind in args.jobs:
             todo += [
-                j for j in jobs(kind, args.tasks, args.ratios, args.seeds) if key(j) not in seen
+                j
+                for j in jobs(kind, args.tasks, args.ratios, args.seeds, args.methods)
+                if key(j) not in seen
             ]
         print(f"{len(todo)} runs to do", flush=True)
         run(todo, args.transitions, args.workers)

@@ -17,10 +17,14 @@ import numpy as np
 
 from common import machine_facts, markdown_table
 from reward_accuracy import (
+    BASELINES,
+    DEFAULT,
+    DEFAULT_TABLE,
     DIAG_TABLE,
     FACTORISATIONS,
     MAIN_TABLE,
     METHODS,
+    NEXT_BASELINES,
     NORMS,
     OPTIONS,
     OPTIONS_TABLE,
@@ -63,12 +67,13 @@ def summarise(tasks: list[str], args: argparse.Namespace) -> None:
     if not tasks:
         return
     by, secs = _group(rows)
-    var = _reward_variances(tasks)
+    var = _reward_variances(tasks, args.transitions)
     ratios = sorted({r["label_ratio"] for r in rows if r["method"] == "train"})
     ob: dict[tuple[str, str], list[float]] = defaultdict(list)
     for r in opt_rows:
         ob[(r["task"], r["option"])].append(r["mse"])
     lines = _header(args)
+    lines += _default_section(tasks, by, ratios, DEFAULT_TABLE.read())
     lines += _comparison(tasks, by, var, args)
     lines += _wins(tasks, by, ratios, secs)
     lines += _train_tables(tasks, by, var, ratios)
@@ -101,12 +106,24 @@ def _group(rows: list[dict[str, Any]]) -> tuple[Grid, dict[str, list[float]]]:
     return by, secs
 
 
-def _reward_variances(tasks: list[str]) -> dict[str, float]:
-    """Var(true reward) on the hidden rewards of each task's seed-0 mask (NaN if not saved)."""
+def _reward_variances(tasks: list[str], transitions: int) -> dict[str, float]:
+    """Var(true reward) on the hidden rewards of each task's seed-0 mask at 10 % (from the
+    saved predictions, else from the cached dataset itself; NaN when neither is there)."""
+    from common import DATA, study_dataset
+    from rewardprop.data.mask import mask_rewards
+
     var = {}
     for t in tasks:
         f = PREDS / f"{t.replace('/', '_')}_zero.npz"
-        var[t] = float(np.var(np.load(f)["true"])) if f.exists() else float("nan")
+        steps = 500 if t.startswith("metaworld/") else 1000
+        cached = DATA / f"study_{t.replace('/', '_')}_{max(1, transitions // steps)}ep_seed0.npz"
+        if f.exists():
+            var[t] = float(np.var(np.load(f)["true"]))
+        elif cached.exists():
+            _, truth = mask_rewards(study_dataset(t, transitions), 0.1, 0)
+            var[t] = float(np.var(truth["rewards"][truth["hidden"]]))
+        else:
+            var[t] = float("nan")
     return var
 
 
@@ -131,6 +148,76 @@ def _header(args: argparse.Namespace) -> list[str]:
         "Baselines run on the same masks.",
         "",
     ]
+
+
+def _default_section(
+    tasks: list[str], by: Grid, ratios: list[float], held: list[dict[str, Any]]
+) -> list[str]:
+    """The default of ``infer`` against every other method and the best baseline (with or
+    without next observations), per label ratio; its held-out estimate against the truth."""
+    if not any((t, DEFAULT, q, 2.0, "method1") in by for t in tasks for q in ratios):
+        return []
+    others = [m for m in METHODS if m != DEFAULT]
+    baselines = [*BASELINES, *NEXT_BASELINES]
+    rows, verdict = [], []
+    for q in ratios:
+        won, rel, n = 0, [], 0
+        for t in tasks:
+            means = {
+                m: float(np.mean(by[(t, m, q, 2.0, "method1")]))
+                for m in METHODS
+                if by.get((t, m, q, 2.0, "method1"))
+            }
+            if DEFAULT not in means:
+                continue
+            n += 1
+            won += int(all(means[DEFAULT] < means[m] for m in others if m in means))
+            best = min((means[m] for m in baselines if m in means), default=float("nan"))
+            rel.append(means[DEFAULT] / best)
+        if n:
+            rows.append(
+                {
+                    "label ratio": f"{q:.0%}",
+                    "tasks": n,
+                    "lowest MSE of all methods": won,
+                    "median default / best baseline": f"{np.median(rel):.3f}",
+                    "range": f"{min(rel):.2f}-{max(rel):.2f}",
+                }
+            )
+            goal = {0.01: 12, 0.05: 12, 0.1: 13}.get(q)
+            if goal is not None:
+                text = f"{q:.0%}: lowest mean MSE on {won} of {n} tasks (goal {goal})"
+                if q == 0.1:
+                    text += f", median {np.median(rel):.3f}x the best baseline (goal 0.85x)"
+                verdict.append(text)
+    lines = [
+        f"## The default of `infer` (`{DEFAULT}`) against every method",
+        "",
+        "Its MSE against the lowest of every other method (TRAIN, the baselines, the "
+        "baselines with `next_observations`), mean over the masks; 'best baseline' is the "
+        "lowest baseline with or without `next_observations`.",
+        "",
+        *markdown_table(rows, list(rows[0]) if rows else []),
+        "",
+        "Verdict: " + "; ".join(verdict) + ".",
+        "",
+    ]
+    ho = [(float(d["heldout_mse"]), float(d["true_mse"])) for d in held]
+    ho = [(a, b) for a, b in ho if np.isfinite(a) and b > 0]
+    if ho:
+        r = np.array([a / b for a, b in ho])
+        chosen: dict[str, int] = defaultdict(int)
+        for d in held:
+            chosen[str(d["chosen"])] += 1
+        lines += [
+            f"Its nested held-out estimate / true MSE over {len(ho)} runs: median "
+            f"{np.median(r):.2f}, 10-90 % range {np.quantile(r, 0.1):.2f}-"
+            f"{np.quantile(r, 0.9):.2f} (goal: median within 0.7-1.4). What it chose: "
+            + ", ".join(f"{c} {k}" for c, k in sorted(chosen.items(), key=lambda x: -x[1]))
+            + ".",
+            "",
+        ]
+    return lines
 
 
 def _comparison(
@@ -325,7 +412,7 @@ def _scatter_plots(tasks: list[str]) -> None:
                 true = z["true"]
         if true is not None and "train" in preds:
             show: dict[str, np.ndarray] = {
-                m: preds[m] for m in ("train", "mlp", "knn", "tgr") if m in preds
+                m: preds[m] for m in (DEFAULT, "train", "mlp", "phi_gcn") if m in preds
             }
             plot_pred_vs_true(
                 RESULTS / f"reward_accuracy_scatter_{t.replace('/', '_')}.png",
