@@ -20,9 +20,15 @@ from rewardprop.threads import faiss_threads
 
 Backend = Literal["auto", "flat", "hnsw", "ivf", "torch"]
 BACKENDS = ("auto", "flat", "hnsw", "ivf", "torch")
-#: "auto" searches exactly (flat) while queries x base points stay below this, HNSW beyond:
-#: a flat self-search of 100k points of 43 columns took 14 s on 2 cores, and grows as Z^2
-FLAT_LIMIT = 100_000 * 100_000
+#: "auto" searches exactly (flat) while queries x base points x dimensions stay below this,
+#: HNSW beyond. A flat self-search costs Z^2 d: 100k points in 17 dimensions took 10 s on 2
+#: cores, in 88 dimensions (dm_control humanoid) 79 s, where HNSW took 23 s at recall 0.98
+#: (bench/results/neighbour_search.md); 40k x 40k x 17 (the scale study's 40k row) and every
+#: 10k study dataset stay exact
+FLAT_WORK = 5e10
+#: HNSW links per node: 16 in few dimensions (1M x 17: recall 0.99), 32 beyond
+#: (100k x 88: recall 0.89 with 16, 0.98 with 32, at efSearch 48)
+HNSW_M_LOW, HNSW_M_HIGH, HNSW_HIGH_DIM = 16, 32, 32
 
 
 @dataclass(frozen=True)
@@ -82,7 +88,7 @@ def _faiss_search_inner(
         index = faiss.IndexFlatL2(d)
     elif backend == "hnsw":
         # M 16, efConstruction 40: 1M x 43 built in under 30 s on 2 cores at recall ~0.98
-        index = faiss.IndexHNSWFlat(d, 16)
+        index = faiss.IndexHNSWFlat(d, HNSW_M_LOW if d <= HNSW_HIGH_DIM else HNSW_M_HIGH)
         index.hnsw.efConstruction = 40
         index.hnsw.efSearch = max(48, k + 16)
     else:  # ivf
@@ -143,7 +149,8 @@ def knn(
     k : neighbours per query
     queries : (m, d) array or None for a self-search
     query_rows : for a self-search, only these base rows are queried (self still excluded)
-    backend : ``auto`` (flat up to FLAT_LIMIT query-base pairs, HNSW beyond; torch on CUDA),
+    backend : ``auto`` (flat up to FLAT_WORK query-base pairs x dimensions, HNSW beyond;
+        torch on CUDA),
         ``flat``,
         ``hnsw``, ``ivf`` or ``torch``
     recall_sample : if > 0 and the backend is approximate, measure recall@k on that many queries
@@ -165,7 +172,7 @@ def knn(
         raise InputError("k", f"k={k} needs {k_ask} base points but there are {n}", "lower k")
     chosen: str = backend
     if backend == "auto":
-        exact_cpu = "flat" if n * q32.shape[0] <= FLAT_LIMIT else "hnsw"
+        exact_cpu = "flat" if n * q32.shape[0] * base32.shape[1] <= FLAT_WORK else "hnsw"
         chosen = "torch" if device.startswith("cuda") else exact_cpu
     if chosen == "torch":
         dist, idx = _torch_search(base32, q32, k_ask, device)
