@@ -168,6 +168,7 @@ def test_seeds_reproduce(data: tuple[Transitions, np.ndarray], fitted: StackedRe
         ({"n_folds": 3.0}, "n_folds"),
         ({"graph_residuals": 1}, "graph_residuals"),
         ({"final": "best"}, "final"),
+        ({"next_observations": 1}, "next_observations"),
         ({"train_subfolds": 0}, "train_subfolds"),
         ({"max_transitions": 0}, "max_transitions"),
         ({"member_params": {"mlp": 3}}, "member_params"),
@@ -276,3 +277,19 @@ def test_final_refit_or_mean(data: tuple[Transitions, np.ndarray], final: str) -
     assert given.min() <= est.transduction_.min() and est.transduction_.max() <= given.max()
     uses_knn = est.chosen_ == "knn" or est.weights_.get("knn", 0.0) > 0
     assert ("refit knn" in est.diagnostics_["seconds"]) == uses_knn
+
+
+def test_next_observations_reach_every_member(monkeypatch: pytest.MonkeyPatch) -> None:
+    t, _ = smooth_dataset(n=200, label_ratio=0.3, seed=10)
+    made: list[dict[str, Any]] = []
+    real = ensemble.make_method
+
+    def spy(name: str, **params: Any) -> Any:
+        made.append(params)
+        return real(name, **params)
+
+    monkeypatch.setattr(ensemble, "make_method", spy)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        fast(members=("train", "knn"), next_observations=True).fit(t)
+    assert made and all(p["next_observations"] is True for p in made)

@@ -76,8 +76,9 @@ DEFAULT_MEMBERS = ("train", "mlp", "phi_gcn")
 #: below this many given rewards the folds are too small to weigh members: the first member
 #: is fitted alone
 MIN_LABELS = 30
-#: above this many transitions the stack costs more than the first member's scale limits
-#: allow (measured: see ``bench/results/default_accuracy.md``); the first member is fitted alone
+#: above this many transitions the first member is fitted alone: the stack's cost grows about
+#: linearly (dmc/cheetah-run: 35 s at 20k, 77 s at 40k on 2 cores, so about 95 s here;
+#: ``bench/results/default_accuracy.md``), while TRAIN alone meets the 1M scale limits
 MAX_TRANSITIONS = 50_000
 #: a TRAIN fold fit whose solve took longer than this (seconds) gets no extra solves
 SLOW_SOLVE_SECONDS = 3.0
@@ -131,6 +132,9 @@ class StackedRewards(Estimator):
         estimate), with a warning; None never degrades.
     member_params : dict or None
         Extra parameters per member name, e.g. ``{"train": {"k": 16}}``.
+    next_observations : bool, default False
+        Passed to every member: each also sees the next state (where the simulators compute
+        the reward); the dataset must have ``next_observations``.
     validation_fraction : float, default 0.2
         Any value above 0 reports the nested K-fold estimate over every given reward (every
         label is held out once; the folds are the stack's own, so the value itself does not
@@ -164,6 +168,7 @@ class StackedRewards(Estimator):
             NONE,
             Check(_check_member_params, "None or a dict of member name to a dict of parameters"),
         ],
+        "next_observations": [BOOL],
         "validation_fraction": FRACTION,
         "random_state": SEED,
     }
@@ -177,6 +182,7 @@ class StackedRewards(Estimator):
         final: str = "bag",
         max_transitions: int | None = MAX_TRANSITIONS,
         member_params: dict[str, dict[str, Any]] | None = None,
+        next_observations: bool = False,
         validation_fraction: float = 0.2,
         random_state: int | None = 0,
     ) -> None:
@@ -187,6 +193,7 @@ class StackedRewards(Estimator):
         self.final = final
         self.max_transitions = max_transitions
         self.member_params = member_params
+        self.next_observations = next_observations
         self.validation_fraction = validation_fraction
         self.random_state = random_state
 
@@ -197,7 +204,10 @@ class StackedRewards(Estimator):
             return self._fit(t)
 
     def _member(self, name: str, seed: int, validation_fraction: float) -> Any:
-        params = dict((self.member_params or {}).get(name, {}))
+        params = {
+            "next_observations": self.next_observations,
+            **(self.member_params or {}).get(name, {}),
+        }
         return make_method(
             name, random_state=seed, validation_fraction=validation_fraction, **params
         )
