@@ -48,6 +48,7 @@ from scipy.optimize import nnls
 
 from rewardprop.baselines import METHODS, make_method
 from rewardprop.data.transitions import Transitions
+from rewardprop.errors import DegenerateInputWarning
 from rewardprop.estimator import (
     BOOL,
     FRACTION,
@@ -270,6 +271,7 @@ class StackedRewards(Estimator):
         answers: list[F64] = []
         seen: list[list[IntArray]] = [[] for _ in members]
         self._n_subfold_solves = 0
+        self._n_solves_unreachable = 0
         slow = ""
         seconds = self.diagnostics_["seconds"]
         caught: list[warnings.WarningMessage] = []
@@ -306,7 +308,11 @@ class StackedRewards(Estimator):
                     graphs.append(None if slow else graph)
                     answers.append(values)
                     if graph is not None and not slow and self.train_subfolds > 1:
+                        t1 = time.perf_counter()
                         oof[m, fold] = self._subfold_oof(graph, lab, rewards, fold, values, rng)
+                        seconds["sub-fold solves"] = seconds.get("sub-fold solves", 0.0) + (
+                            time.perf_counter() - t1
+                        )
         self.member_labels_seen_ = seen
         self.oof_ = oof[:, lab]
         self._rewarn(caught)
@@ -380,11 +386,22 @@ class StackedRewards(Estimator):
             w, b = combiner.weights(list(all_folds))
             self.weights_ = {**dict(zip(members, map(float, w), strict=True)), "intercept": b}
         seconds["combine"] = time.perf_counter() - t0
+        n_solves = combiner.n_solves + self._n_subfold_solves
+        n_unreach = combiner.n_unreachable + self._n_solves_unreachable
+        if n_unreach:
+            warnings.warn(
+                f"{n_unreach} of the stack's {n_solves} extra solves on TRAIN's graphs left "
+                "unlabelled nodes without a path to a known value; those got the fold fit's "
+                "answer (sub-fold solves) or the mean residual (residual solves)",
+                DegenerateInputWarning,
+                stacklevel=4,
+            )
         seconds["total"] = time.perf_counter() - started
         self.diagnostics_.update(
             n_folds=K,
             fits=K * M,
-            solves=combiner.n_solves + self._n_subfold_solves,
+            solves=n_solves,
+            solves_with_unreachable=n_unreach,
             train_subfolds=self.train_subfolds,
             chosen=chosen,
             cv_mse=self.cv_mse_,
@@ -424,7 +441,10 @@ class StackedRewards(Estimator):
         for part in parts:
             known = lab.copy()
             known[fold[part]] = False
-            res = harmonic_solve(graph, known, rewards, fallback=fallback, x0=fallback)
+            with warnings.catch_warnings(record=True) as got:
+                warnings.simplefilter("always")
+                res = harmonic_solve(graph, known, rewards, fallback=fallback, x0=fallback)
+            self._n_solves_unreachable += bool(got)
             out[part] = res.values[fold[part]]
             self._n_subfold_solves += 1
         return out
@@ -485,6 +505,7 @@ class _Combiner:
         self.members = members
         self.graphs = graphs
         self.n_solves = 0
+        self.n_unreachable = 0  # solves that left nodes without a path to a known value
         self._cache: dict[tuple[str, tuple[int, ...], int], F64] = {}
 
     def rows(self, fold_ids: Sequence[int]) -> IntArray:
@@ -503,7 +524,11 @@ class _Combiner:
         from rewardprop.solve import harmonic_solve
 
         self.n_solves += 1
-        return harmonic_solve(graph, known, values, fallback=fallback).values
+        with warnings.catch_warnings(record=True) as got:
+            warnings.simplefilter("always")  # counted, reported once by the estimator
+            out: F64 = harmonic_solve(graph, known, values, fallback=fallback).values
+        self.n_unreachable += bool(got)
+        return out
 
     def predict_fold(self, cand: str, train_ids: Sequence[int], test: int) -> F64:
         """The candidate fitted on the folds ``train_ids``, predicting fold ``test``: weights
