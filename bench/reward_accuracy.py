@@ -66,7 +66,7 @@ BASELINES = ("knn", "mlp", "gaussian_lp", "zero", "tgr", "phi_gcn")
 #: the baselines again with ``next_observations`` (the state after the step, on which both
 #: simulators compute the reward): ``<method>+next``
 NEXT_BASELINES = tuple(f"{m}+next" for m in BASELINES if m != "zero")
-METHODS = ("train", *BASELINES, DEFAULT, *NEXT_BASELINES)
+METHODS = ("train", *BASELINES, DEFAULT, *NEXT_BASELINES, f"{DEFAULT}+next")
 RATIOS = (0.01, 0.05, 0.1, 0.15, 0.2)
 NORMS = (1.0, 1.5, 2.0, 2.5)
 FACTORISATIONS = ("method1", "method2", "method3", "method4")
@@ -203,6 +203,7 @@ OPTIONS_TABLE = CsvTable(CSV_OPTIONS, OPTION_COLS, key=key)
 DIAG_TABLE = CsvTable(CSV_DIAG, DIAG_COLS)
 DEFAULT_COLS = (
     "task",
+    "method",
     "label_ratio",
     "seed",
     "heldout_mse",
@@ -253,7 +254,7 @@ def run_job(job: Job, transitions: int) -> tuple[Job, dict[str, Any], dict[str, 
         }
     # the baselines fit on every label: the study scores the hidden rewards directly
     # the default keeps its own (nested) estimate: it is what the study checks against truth
-    own_estimate = job["method"] in ("train", DEFAULT)
+    own_estimate = method in ("train", DEFAULT)
     result = masked_run(
         _DATASETS[task],
         method,
@@ -274,11 +275,11 @@ def run_job(job: Job, transitions: int) -> tuple[Job, dict[str, Any], dict[str, 
     diag: dict[str, Any] | None = None
     if job["method"] == "train":
         diag = _diagnostics(job, result)
-    elif job["method"] == DEFAULT:
+    elif method == DEFAULT:
         model = result.model
         outer = getattr(model, "diagnostics_", {}).get("outer_folds", [])
         diag = {
-            **{c: job[c] for c in ("task", "label_ratio", "seed")},
+            **{c: job[c] for c in ("task", "method", "label_ratio", "seed")},
             "heldout_mse": model.validation_["mse"],
             "true_mse": result.mse,
             "chosen": getattr(model, "chosen_", ""),
@@ -336,7 +337,7 @@ def run(todo: list[Job], transitions: int, workers: int) -> None:
         _, row, diag = result
         (OPTIONS_TABLE if job["option"] else MAIN_TABLE).append(row)
         if diag is not None:
-            (DEFAULT_TABLE if job["method"] == DEFAULT else DIAG_TABLE).append(diag)
+            (DIAG_TABLE if job["method"] == "train" else DEFAULT_TABLE).append(diag)
         count += 1
         el = time.perf_counter() - t0
         print(

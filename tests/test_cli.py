@@ -27,7 +27,7 @@ def test_mask_infer_score_round_trip(tmp_path: Path, dataset: Path) -> None:
     code, text = run("mask", dataset, masked, "--ratio", "0.2", "--truth", truth, "--seed", "1")
     assert code == 0, text
     assert "kept 60 of 300" in text
-    code, text = run("infer", masked, out, "--k", "8", "--report", rep)
+    code, text = run("infer", masked, out, "--method", "train", "--k", "8", "--report", rep)
     assert code == 0, text
     assert "held-out accuracy" in text
     report = json.loads(rep.read_text())
@@ -216,6 +216,8 @@ def test_infer_on_pixels_with_the_channel_preset(tmp_path: Path) -> None:
         "infer",
         src,
         out,
+        "--method",
+        "train",
         "--observations",
         "pixels",
         "--factors",

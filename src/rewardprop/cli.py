@@ -17,6 +17,7 @@ from rich.markup import escape
 from rich.progress import BarColumn, Progress, SpinnerColumn, TextColumn, TimeElapsedColumn
 from rich.table import Table
 
+from rewardprop import DEFAULT_METHOD
 from rewardprop.errors import InputError
 
 app = typer.Typer(
@@ -198,10 +199,11 @@ def infer(
     method: Annotated[
         str,
         typer.Option(
-            help="train (TRAIN, the default) or a baseline: knn, mlp, gaussian_lp, zero, tgr, "
-            "phi_gcn"
+            help="stack (the default: TRAIN, the MLP and Phi_GCN combined per dataset by "
+            "held-out error), train (the paper's TRAIN alone) or a baseline: knn, mlp, "
+            "gaussian_lp, zero, tgr, phi_gcn"
         ),
-    ] = "train",
+    ] = DEFAULT_METHOD,
     factors: Annotated[
         str,
         typer.Option(
@@ -253,31 +255,32 @@ def infer(
         data = read_dataset(src_loc)
         read_s = time.perf_counter() - t0
         model: Any
+        # TRAIN's own options, for TRAIN alone or as the default's TRAIN member
+        train_params: dict[str, Any] = {
+            "factors": factors,
+            "k": k,
+            "norm": norm,
+            "f": f,
+            "solver": solver,
+            "exact": exact,
+            "slice_size": slice_size,
+            "neighbours": neighbours,
+            "episode_edges": episode_edges,
+            "scale_search": scale_search,
+            "device": device,
+        }
+        common: dict[str, Any] = {
+            "validation_fraction": validation,
+            "next_observations": next_obs,
+            "random_state": seed,
+        }
         if method == "train":
-            model = RewardPropagator(
-                factors=factors,
-                k=k,
-                norm=norm,
-                f=f,
-                solver=solver,
-                exact=exact,
-                slice_size=slice_size,
-                validation_fraction=validation,
-                neighbours=neighbours,
-                next_observations=next_obs,
-                episode_edges=episode_edges,
-                scale_search=scale_search,
-                random_state=seed,
-                device=device,
-                progress=stage,
-            )
+            model = RewardPropagator(**train_params, **common, progress=stage)
         else:
-            model = make_method(
-                method,
-                random_state=seed,
-                validation_fraction=validation,
-                next_observations=next_obs,
+            extra: dict[str, Any] = (
+                {"member_params": {"train": train_params}} if method == "stack" else {}
             )
+            model = make_method(method, **common, **extra)
             stage(f"fit {method}")
         model.fit(data if observations is None else data.with_observations_from(observations))
         stage("write")
@@ -314,6 +317,7 @@ def _report(
         "residual": getattr(model, "residual_", None),
         "solver": getattr(model, "solver_", None),
         "n_unreachable": getattr(model, "n_unreachable_", None),
+        "chosen": getattr(model, "chosen_", None),
         "diagnostics": {k: v for k, v in diagnostics.items() if k != "seconds"},
         "seconds": seconds,
     }
@@ -340,7 +344,7 @@ def _print_report(rep: dict[str, Any]) -> None:
         )
     else:
         table.add_row("held-out accuracy", "not estimated (too few given rewards)")
-    table.add_row("method", rep["method"])
+    table.add_row("method", rep["method"] + (f" (chose {rep['chosen']})" if rep["chosen"] else ""))
     if rep["solver"] is not None:
         table.add_row(
             "solve",
