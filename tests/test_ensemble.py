@@ -29,6 +29,9 @@ FAST: dict[str, dict[str, Any]] = {
 
 
 def fast(**params: Any) -> StackedRewards:
+    # the fixtures' next observations are a shifted copy with no bearing on the reward: these
+    # tests were written for members without them (the default now uses them when present)
+    params.setdefault("next_observations", False)
     return StackedRewards(member_params=FAST, **params)
 
 
@@ -293,3 +296,14 @@ def test_next_observations_reach_every_member(monkeypatch: pytest.MonkeyPatch) -
         warnings.simplefilter("ignore")
         fast(members=("train", "knn"), next_observations=True).fit(t)
     assert made and all(p["next_observations"] is True for p in made)
+
+
+def test_next_observations_are_used_when_the_dataset_has_them() -> None:
+    t, _ = smooth_dataset(n=200, label_ratio=0.3, seed=12)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        auto = StackedRewards(member_params=FAST).fit(t)
+        assert auto.next_observations_ is True
+        bare = Transitions(t.observations, t.actions, t.rewards, t.terminals, t.timeouts)
+        assert StackedRewards(member_params=FAST).fit(bare).next_observations_ is False
+        assert fast().fit(t).next_observations_ is False

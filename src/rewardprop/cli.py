@@ -224,8 +224,13 @@ def infer(
         int | None, typer.Option(help="the paper's sequential slices of this many transitions")
     ] = None,
     next_obs: Annotated[
-        bool, typer.Option(help="every method also sees next_observations (the state after)")
-    ] = False,
+        bool | None,
+        typer.Option(
+            "--next-obs/--no-next-obs",
+            help="every method also sees next_observations (the state after the step); "
+            "default: the stack uses them when IN has them, the others do not",
+        ),
+    ] = None,
     episode_edges: Annotated[
         bool, typer.Option(help="also join consecutive transitions of each episode")
     ] = False,
@@ -269,11 +274,9 @@ def infer(
             "scale_search": scale_search,
             "device": device,
         }
-        common: dict[str, Any] = {
-            "validation_fraction": validation,
-            "next_observations": next_obs,
-            "random_state": seed,
-        }
+        common: dict[str, Any] = {"validation_fraction": validation, "random_state": seed}
+        if next_obs is not None:
+            common["next_observations"] = next_obs
         if method == "train":
             model = RewardPropagator(**train_params, **common, progress=stage)
         else:

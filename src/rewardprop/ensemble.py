@@ -133,9 +133,11 @@ class StackedRewards(Estimator):
         estimate), with a warning; None never degrades.
     member_params : dict or None
         Extra parameters per member name, e.g. ``{"train": {"k": 16}}``.
-    next_observations : bool, default False
-        Passed to every member: each also sees the next state (where the simulators compute
-        the reward); the dataset must have ``next_observations``.
+    next_observations : bool or None, default None
+        Passed to every member: each also sees the next state (Meta-World and dm_control
+        compute the reward on it). None uses them whenever the dataset has
+        ``next_observations`` (``next_observations_`` says what was used); True requires them.
+        Measured on the study's 10 % rows: the stack with them was better on every task.
     validation_fraction : float, default 0.2
         Any value above 0 reports the nested K-fold estimate over every given reward (every
         label is held out once; the folds are the stack's own, so the value itself does not
@@ -169,7 +171,7 @@ class StackedRewards(Estimator):
             NONE,
             Check(_check_member_params, "None or a dict of member name to a dict of parameters"),
         ],
-        "next_observations": [BOOL],
+        "next_observations": [NONE, BOOL],
         "validation_fraction": FRACTION,
         "random_state": SEED,
     }
@@ -183,7 +185,7 @@ class StackedRewards(Estimator):
         final: str = "bag",
         max_transitions: int | None = MAX_TRANSITIONS,
         member_params: dict[str, dict[str, Any]] | None = None,
-        next_observations: bool = False,
+        next_observations: bool | None = None,
         validation_fraction: float = 0.2,
         random_state: int | None = 0,
     ) -> None:
@@ -206,7 +208,7 @@ class StackedRewards(Estimator):
 
     def _member(self, name: str, seed: int, validation_fraction: float) -> Any:
         params = {
-            "next_observations": self.next_observations,
+            "next_observations": self.next_observations_,
             **(self.member_params or {}).get(name, {}),
         }
         return make_method(
@@ -220,6 +222,11 @@ class StackedRewards(Estimator):
         self.labelled_ = lab
         self.n_samples_ = len(t)
         self.fingerprint_ = fingerprint(t)
+        self.next_observations_ = (
+            t.next_observations is not None
+            if self.next_observations is None
+            else bool(self.next_observations)
+        )
         self.validation_: dict[str, Any] = {
             "mse": float("nan"),
             "pearson": float("nan"),
