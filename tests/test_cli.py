@@ -154,9 +154,11 @@ def test_infer_refuses_to_overwrite_its_input(dataset: Path) -> None:
 def test_demo_and_make_dataset(tmp_path: Path) -> None:
     from rewardprop.demo import run_demo
 
-    with pytest.warns(DegenerateInputWarning, match="constant column"):
-        # Meta-World's drawer task has no second object: those columns are all zero
+    with pytest.warns(DegenerateInputWarning) as caught:
+        # Meta-World's drawer task has no second object: those columns are all zero (and 18
+        # labels are too few for the stack, which fits TRAIN alone and says so)
         report = run_demo(tmp_path / "demo", episodes=3, max_steps=60)
+    assert any("constant column" in str(w.message) for w in caught)
     assert (tmp_path / "demo" / "pred_vs_true.png").stat().st_size > 1000
     assert report["transitions"] == 180
     code, text = run(

@@ -65,25 +65,34 @@ def run_demo(
     write_dataset(masked, out / "masked.npz")
     write_arrays_npz(truth, out / "truth.npz")
 
+    from rewardprop import DEFAULT_METHOD
+    from rewardprop.baselines import make_method
+
+    t0 = time.perf_counter()
+    with stage_ctx(1, f"{DEFAULT_METHOD} (the default)") as stage:
+        stage(f"fit {DEFAULT_METHOD}")
+        default = make_method(DEFAULT_METHOD, random_state=seed).fit(masked)
+    timings["default"] = time.perf_counter() - t0
+    write_dataset(default.transform(masked), out / "inferred.npz")
     t0 = time.perf_counter()
     with stage_ctx(7, "TRAIN") as stage:
         model = RewardPropagator(random_state=seed, progress=stage).fit(masked)
-    timings["train_infer"] = time.perf_counter() - t0
-    inferred = model.transform(masked)
-    write_dataset(inferred, out / "inferred.npz")
+    timings["train"] = time.perf_counter() - t0
     t0 = time.perf_counter()
     knn = KNNRewards().fit(masked)
     timings["knn"] = time.perf_counter() - t0
 
-    scores = {
-        "TRAIN": score_rewards(model.transduction_, truth),
-        "k-NN regression (k=10)": score_rewards(knn.transduction_, truth),
+    names = {
+        f"{DEFAULT_METHOD} (rewardprop's default)": (default, "default"),
+        "TRAIN (the paper's method)": (model, "train"),
+        "k-NN regression (k=10)": (knn, "knn"),
     }
+    scores = {name: score_rewards(m.transduction_, truth) for name, (m, _) in names.items()}
     hidden = truth["hidden"]
     plot = plot_pred_vs_true(
         out / "pred_vs_true.png",
         truth["rewards"][hidden],
-        {name: m.transduction_[hidden] for name, m in (("TRAIN", model), ("k-NN", knn))},
+        {key: m.transduction_[hidden] for m, key in names.values()},
         title=f"{DEMO_TASK}: {hidden.sum():,} hidden rewards ({ratio:.0%} kept)",
     )
     success = data.extras.get("success")
@@ -95,6 +104,9 @@ def run_demo(
         "hidden": int(hidden.sum()),
         "episode_success_rate": _episode_success(data, success),
         "scores_on_hidden": scores,
+        "default_method": DEFAULT_METHOD,
+        "default_chose": getattr(default, "chosen_", None),
+        "default_held_out_estimate": dict(default.validation_),
         "train_held_out_estimate": dict(model.validation_),
         "factor_weights": model.factor_weights_,
         "solver": model.solver_,
@@ -111,21 +123,16 @@ def run_demo(
     )
     for col in ("method", "MSE on hidden", "Pearson r", "seconds"):
         table.add_column(col)
-    table.add_row(
-        "TRAIN (rewardprop)",
-        f"{scores['TRAIN']['mse']:.4f}",
-        f"{scores['TRAIN']['pearson']:.4f}",
-        f"{timings['train_infer']:.1f}",
-    )
-    k = scores["k-NN regression (k=10)"]
-    table.add_row(
-        "k-NN regression (k=10)", f"{k['mse']:.4f}", f"{k['pearson']:.4f}", f"{timings['knn']:.1f}"
-    )
+    for name, (_, key) in names.items():
+        sc = scores[name]
+        table.add_row(name, f"{sc['mse']:.4f}", f"{sc['pearson']:.4f}", f"{timings[key]:.1f}")
     console.print(table)
-    v = model.validation_
+    v = default.validation_
     console.print(
-        f"TRAIN's own estimate from {v['n']} held-out labels: MSE {v['mse']:.4f}, "
-        f"Pearson r {v['pearson']:.4f} (reward variance {scores['TRAIN']['true_variance']:.4f})"
+        f"The default's own (nested) estimate from {v['n']} held-out labels: MSE "
+        f"{v['mse']:.4f}, Pearson r {v['pearson']:.4f} (reward variance "
+        f"{next(iter(scores.values()))['true_variance']:.4f}); it chose "
+        f"{getattr(default, 'chosen_', DEFAULT_METHOD)}"
     )
     console.print(f"plot: {plot}; files in {out}/")
     return report

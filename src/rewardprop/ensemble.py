@@ -459,7 +459,9 @@ class StackedRewards(Estimator):
     def _fit_alone(
         self, t: Transitions, name: str, seed: int, reason: str, started: float
     ) -> StackedRewards:
-        warnings.warn(f"stack degraded: {reason}", UserWarning, stacklevel=4)
+        # too few labels is degenerate input; too many transitions is a stated cost limit
+        category = UserWarning if "max_transitions" in reason else DegenerateInputWarning
+        warnings.warn(f"stack degraded: {reason}", category, stacklevel=4)
         est = self._member(name, seed, self.validation_fraction)
         est.fit(t)
         self.transduction_ = np.asarray(est.transduction_, dtype=np.float64)
