@@ -66,7 +66,7 @@ BASELINES = ("knn", "mlp", "gaussian_lp", "zero", "tgr", "phi_gcn")
 #: the baselines again with ``next_observations`` (the state after the step, on which both
 #: simulators compute the reward): ``<method>+next``
 NEXT_BASELINES = tuple(f"{m}+next" for m in BASELINES if m != "zero")
-METHODS = ("train", *BASELINES, DEFAULT, *NEXT_BASELINES, f"{DEFAULT}+next")
+METHODS = ("train", *BASELINES, DEFAULT, *NEXT_BASELINES)
 RATIOS = (0.01, 0.05, 0.1, 0.15, 0.2)
 NORMS = (1.0, 1.5, 2.0, 2.5)
 FACTORISATIONS = ("method1", "method2", "method3", "method4")
