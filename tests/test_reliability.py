@@ -450,3 +450,23 @@ def test_train_policy_prints_no_gym_banner() -> None:
         check=True,
     )
     assert "unmaintained" not in done.stderr and "Gymnasium" not in done.stderr
+
+
+def test_constant_columns_are_named_by_factor_in_column_order() -> None:
+    from rewardprop.factors import FactorSpec, parse_factor_spec
+    from rewardprop.graph.features import build_layout
+
+    g = np.random.default_rng(0)
+    obs = g.normal(size=(50, 9 * 4 * 4))  # 3 stacked RGB frames of 4 x 4 pixels
+    obs[:, [0, 17, 136]] = 1.0
+    act = g.normal(size=(50, 2))
+    with pytest.warns(DegenerateInputWarning, match=r"frame0_r\[row 0, col 0\], frame0_g"):
+        pixels = build_layout(parse_factor_spec("pixels", obs.shape[1], 2), obs, act, None)
+    assert pixels.dropped_columns == (
+        "frame0_r[row 0, col 0]",
+        "frame0_g[row 0, col 1]",
+        "frame2_b[row 2, col 0]",
+    )
+    with pytest.warns(DegenerateInputWarning, match=r"state\[0\], state\[17\], state\[136\]"):
+        columns = build_layout(FactorSpec.per_column(obs.shape[1], 2), obs, act, None)
+    assert columns.dropped_columns == ("state[0]", "state[17]", "state[136]")  # not as text

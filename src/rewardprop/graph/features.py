@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import math
+import re
 import warnings
 from dataclasses import dataclass
 from typing import Any
@@ -27,7 +29,8 @@ class FeatureLayout:
     owner : factor index of each feature (non-decreasing: features of a factor are contiguous)
     factor_starts : start offset of each kept factor's block (for ``np.add.reduceat``)
     kept_factors : indices (into the spec) of factors that kept at least one column
-    dropped_columns : ``source[col]`` names of the constant columns left out
+    dropped_columns : names of the constant columns left out (see :func:`column_name`), in
+        column order
     """
 
     sources: tuple[Source, ...]
@@ -74,6 +77,21 @@ class FeatureLayout:
         return out
 
 
+_PIXEL_FACTOR = re.compile(r"frame\d+_[rgb]")
+
+
+def column_name(factor: str, position: int, width: int) -> str:
+    """A column by its factor: the factor's name for a one-column factor, the pixel's row and
+    column for a frame's colour channel (the ``pixels`` preset), else its index in the
+    factor."""
+    if width == 1:
+        return factor
+    side = math.isqrt(width)
+    if side * side == width and _PIXEL_FACTOR.fullmatch(factor):
+        return f"{factor}[row {position // side}, col {position % side}]"
+    return f"{factor}[{position}]"
+
+
 def build_layout(
     spec: FactorSpec,
     observations: np.ndarray,
@@ -100,10 +118,10 @@ def build_layout(
     for i, f in enumerate(spec.factors):
         mean, std = stats[f.source]
         n_before = len(columns)
-        for c in f.columns:
+        for j, c in enumerate(f.columns):
             # constant relative to the column's own magnitude: the same in any units
             if std[c] <= constant_tol * abs(mean[c]):
-                dropped.append(f"{f.source}[{c}]")
+                dropped.append(column_name(f.name, j, len(f.columns)))
                 continue
             sources.append(f.source)
             columns.append(c)
@@ -113,7 +131,9 @@ def build_layout(
     if dropped:
         warnings.warn(
             f"{len(dropped)} constant column(s) dropped from the distances: "
-            f"{', '.join(sorted(set(dropped))[:10])}{' ...' if len(set(dropped)) > 10 else ''}",
+            # in the order of the columns (the factors' order), not sorted as text
+            f"{', '.join(list(dict.fromkeys(dropped))[:10])}"
+            f"{' ...' if len(set(dropped)) > 10 else ''}",
             DegenerateInputWarning,
             stacklevel=3,
         )
