@@ -200,9 +200,17 @@ def test_ctrl_c_at_any_moment_is_one_line_and_leaves_nothing(
     proc.send_signal(signal.SIGINT)
     _, err = proc.communicate(timeout=120)
     text = err.decode()
-    assert proc.returncode == 130, text
-    assert "Traceback" not in text
-    assert "interrupted" in text
+    if proc.returncode == -signal.SIGINT:
+        # on a loaded machine the signal can land before Python has installed its handler:
+        # the process ends at once, silently, with nothing written
+        assert text == "", text
+    elif proc.returncode == 1 and "rewardprop" not in text:
+        # ... or while Python itself still starts (site imports), before any of our code
+        assert text.rstrip().endswith("KeyboardInterrupt"), text
+    else:
+        assert "Traceback" not in text
+        assert proc.returncode == 130, text
+        assert "interrupted" in text
     assert not (tmp_path / "o.npz").exists() and not (tmp_path / "r.json").exists()
     assert _leftovers(tmp_path) == []
 
