@@ -35,7 +35,7 @@ from rewardprop.graph.edges import (
     top_k_by_energy,
 )
 from rewardprop.graph.features import FeatureLayout
-from rewardprop.graph.model import EdgeModel, scale_columns
+from rewardprop.graph.model import EdgeModel, candidate_count, scale_columns
 from rewardprop.graph.neighbours import knn
 from rewardprop.metrics import location_scale
 from rewardprop.seeding import make_rng
@@ -188,7 +188,7 @@ def fit_linear(
     r = (r_train - mu) / sd
     rv = None if r_val is None else (r_val - mu) / sd
     k_train = min(k, n - 1)
-    n_cand = k_train if p == 2.0 else min(2 * k_train, n - 1)
+    n_cand = candidate_count(k_train, n - 1, p == 2.0)
     rng = make_rng(seed)
     queries = np.arange(n, dtype=np.int64)
     if max_queries is not None and n > max_queries:
@@ -296,7 +296,7 @@ def fit_mlp(
     n = X_train.shape[0]
     mu, sd = location_scale(r_train)
     r = (r_train - mu) / sd
-    n_cand = min(2 * k, n - 1)
+    n_cand = candidate_count(k, n - 1, exact_top_k=False)  # the MLP re-ranks
     theta = linear.theta
     res = knn(
         scale_columns(X_train, theta, layout.owner),

@@ -36,6 +36,13 @@ def scale_columns(X: np.ndarray, theta: F64, owner: I64) -> npt.NDArray[np.float
     return out
 
 
+def candidate_count(k: int, n_base: int, exact_top_k: bool) -> int:
+    """Candidates to retrieve for the top ``k``: k when a k-NN search in the theta-scaled
+    space returns the exact top k (the linear energy with p = 2), else 2k re-ranked by the
+    energy (at most ``n_base``)."""
+    return k if exact_top_k else min(2 * k, n_base)
+
+
 @dataclass(frozen=True, eq=False)
 class EdgeModel:
     """How features become edges.
@@ -63,8 +70,8 @@ class EdgeModel:
     seed: int = 0
 
     def n_candidates(self, k: int, n_base: int) -> int:
-        """Candidates to retrieve for the top ``k``: k when the search is exact, else 2k."""
-        return k if (self.linear and self.p == 2.0) else min(2 * k, n_base)
+        """Candidates to retrieve for the top ``k`` (:func:`candidate_count`)."""
+        return candidate_count(k, n_base, self.linear and self.p == 2.0)
 
     def scaled(self, c: float) -> EdgeModel:
         """The same ranking at temperature 1/c: ``c * f_theta``."""
