@@ -37,6 +37,21 @@ COLUMNS = (
 
 Job = tuple[str, str, float, int]
 
+#: variants of the default tried against it (``--methods stack:<variant>``): parameters of
+#: ``StackedRewards`` on top of its defaults
+VARIANTS: dict[str, dict[str, Any]] = {
+    "refit": {"final": "refit"},
+    "mean": {"final": "mean"},
+    "k5": {"n_folds": 5},
+    "k5_refit": {"n_folds": 5, "final": "refit"},
+    # the MLP and Phi_GCN also without the next state (the stack's members use it when the
+    # dataset has it; at 1 % labels the baselines without it won on 4 of 15 tasks)
+    "both_refit": {
+        "final": "refit",
+        "members": ("train", "mlp", "phi_gcn", "mlp-next", "phi_gcn-next"),
+    },
+}
+
 
 def key(row: Any) -> tuple[str, str, float, int]:
     return (row["task"], row["method"], float(row["label_ratio"]), int(row["seed"]))
@@ -48,9 +63,11 @@ def work(job: Job) -> dict[str, Any]:
 
     task, method, ratio, seed = job
     data = study_dataset(task, TRANSITIONS)
+    base, _, variant = method.partition(":")
+    params = VARIANTS[variant] if variant else None
     with warnings.catch_warnings(), limited_threads():
         warnings.simplefilter("ignore")
-        run = masked_run(data, method, ratio, seed)
+        run = masked_run(data, base, ratio, seed, params=params)
     model = run.model
     outer = model.diagnostics_.get("outer_folds", []) if hasattr(model, "diagnostics_") else []
     return {

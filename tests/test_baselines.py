@@ -1,6 +1,7 @@
 from __future__ import annotations
 
 import warnings
+from typing import Any
 
 import numpy as np
 import pytest
@@ -81,3 +82,31 @@ def test_every_method_can_see_the_next_state() -> None:
     with pytest.raises(InputError) as info:
         make_method("mlp", next_observations=True).fit(no_next)
     assert info.value.field == "next_observations"
+
+
+@pytest.mark.parametrize("name", ["train", "knn", "mlp", "phi_gcn", "stack"])
+def test_held_out_predictions_match_the_estimate(name: str) -> None:
+    """``heldout_`` holds the given rewards behind ``validation_``: labelled, distinct, and
+    their predictions score exactly the reported MSE."""
+    from rewardprop.baselines.nets import MLPConfig
+
+    t, _ = smooth_dataset(n=240, label_ratio=0.3, seed=2)
+    params: dict[str, Any] = {
+        "train": {"k": 8},
+        "mlp": {"config": MLPConfig(hidden=16, epochs=20, patience=5)},
+        "phi_gcn": {"epochs": 30},
+        "knn": {},
+        "stack": {
+            "next_observations": False,
+            "member_params": {"train": {"k": 8}, "phi_gcn": {"epochs": 30}},
+        },
+    }[name]
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        est = make_method(name, random_state=0, **params).fit(t)
+    held = est.heldout_
+    assert len(held) == est.validation_["n"] > 0
+    assert np.all(t.labelled_mask[held.index])
+    assert np.unique(held.index).size == held.index.size
+    mse = float(np.mean((held.pred - np.asarray(t.rewards)[held.index]) ** 2))
+    assert mse == pytest.approx(est.validation_["mse"], rel=1e-12)

@@ -307,3 +307,24 @@ def test_next_observations_are_used_when_the_dataset_has_them() -> None:
         bare = Transitions(t.observations, t.actions, t.rewards, t.terminals, t.timeouts)
         assert StackedRewards(member_params=FAST).fit(bare).next_observations_ is False
         assert fast().fit(t).next_observations_ is False
+
+
+def test_members_with_and_without_the_next_state() -> None:
+    """``mlp-next`` is the MLP without the next state beside members that use it; on a
+    dataset without next states it would repeat ``mlp`` and is dropped."""
+    t, _ = smooth_dataset(n=240, label_ratio=0.3, seed=4)
+    members = ("train", "mlp", "mlp-next")
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        est = StackedRewards(members=members, member_params=FAST, random_state=0).fit(t)
+        assert est.next_observations_ and est.diagnostics_["members"] == list(members)
+        assert set(est.cv_mse_) == {*members, STACK, STACK_GRAPH}
+        bare = Transitions(
+            observations=t.observations, actions=t.actions, rewards=t.rewards,
+            terminals=t.terminals, timeouts=t.timeouts,
+        )  # fmt: skip
+        est2 = StackedRewards(members=members, member_params=FAST, random_state=0).fit(bare)
+    assert est2.diagnostics_["members"] == ["train", "mlp"]
+    with pytest.raises(InputError) as info:
+        StackedRewards(members=("train", "mlp+nxt")).fit(t)
+    assert info.value.field == "members"

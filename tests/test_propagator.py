@@ -86,7 +86,7 @@ def test_sparse_with_full_k_equals_exact_mode() -> None:
     np.testing.assert_allclose(sparse.transduction_, exact.transduction_, atol=1e-6)
 
 
-@pytest.mark.parametrize("solver", ["gmres", "bicgstab", "fixed_point", "torch_gmres"])
+@pytest.mark.parametrize("solver", ["gmres", "amg_gmres", "bicgstab", "fixed_point", "torch_gmres"])
 def test_iterative_solvers_equal_direct(solver: str) -> None:
     t, _ = smooth_dataset(n=400, seed=4, label_ratio=0.15)
     direct = RewardPropagator(k=12, solver="direct", tol=1e-12).fit(t)
@@ -284,3 +284,23 @@ def test_scale_search_picks_a_grid_scale_and_reports_the_weights_it_used() -> No
     np.testing.assert_allclose(fixed.transduction_, model.transduction_, atol=1e-6)
     lab = t.labelled_mask
     np.testing.assert_array_equal(model.transduction_[lab], t.rewards[lab])
+
+
+def test_an_ill_conditioned_graph_gets_the_multigrid_not_the_factorisation() -> None:
+    """A random walk on a 3,000-node path labelled at both ends: the harmonic solution is the
+    straight line between them, plain GMRES needs thousands of iterations (the condition
+    number grows as n^2), and the multigrid-preconditioned GMRES reaches the tolerance."""
+    n = 3_000
+    i = np.arange(1, n - 1)
+    rows = np.r_[i, i, 0, n - 1]
+    cols = np.r_[i - 1, i + 1, 1, n - 2]
+    vals = np.r_[np.full(2 * i.size, 0.5), 1.0, 1.0]
+    W = sp.csr_matrix((vals, (rows, cols)), shape=(n, n))
+    lab = np.zeros(n, dtype=bool)
+    lab[[0, n - 1]] = True
+    rewards = np.zeros(n)
+    rewards[n - 1] = 1.0
+    res = harmonic_solve(W, lab, rewards, tol=1e-10)
+    assert res.solver == "amg_gmres"
+    assert res.residual <= 1e-10
+    np.testing.assert_allclose(res.values, np.linspace(0.0, 1.0, n), atol=1e-6)

@@ -67,6 +67,7 @@ from rewardprop.estimator import (
 from rewardprop.metrics import pearson
 from rewardprop.seeding import make_rng
 from rewardprop.threads import limited_threads
+from rewardprop.validation import HeldOutPredictions
 
 F64 = npt.NDArray[np.float64]
 BoolArray = npt.NDArray[np.bool_]
@@ -87,13 +88,29 @@ SLOW_SOLVE_SECONDS = 3.0
 STACK, STACK_GRAPH = "stack", "stack_graph"
 
 
+#: a member name may end in one of these: with (``+next``) or without (``-next``) the next
+#: state, whatever ``next_observations`` says for the others
+NEXT_SUFFIXES = {"+next": True, "-next": False}
+
+
+def split_member(name: str) -> tuple[str, bool | None]:
+    """``"mlp-next"`` -> ``("mlp", False)``; ``"mlp"`` -> ``("mlp", None)`` (the stack's own
+    ``next_observations``)."""
+    for suffix, flag in NEXT_SUFFIXES.items():
+        if name.endswith(suffix):
+            return name[: -len(suffix)], flag
+    return name, None
+
+
 def _check_members(value: Any) -> None:
     if isinstance(value, str) or not isinstance(value, (tuple, list)) or not value:
         raise ValueError("members must be a non-empty tuple of method names")
     allowed = [m for m in METHODS if m != "stack"]
     for name in value:
-        if name not in allowed:
-            raise ValueError(f"unknown member {name!r}")
+        if not isinstance(name, str) or split_member(name)[0] not in allowed:
+            raise ValueError(
+                f"unknown member {name!r}: use a method name, optionally with +next or -next"
+            )
     if len(set(value)) != len(value):
         raise ValueError("members repeat")
 
@@ -149,6 +166,7 @@ class StackedRewards(Estimator):
     transduction_ : (Z,) every reward, given ones bit for bit, the rest within their range
     labelled_ : (Z,) bool
     validation_ : ``mse``, ``pearson``, ``n``, ``folds`` of the nested estimate
+    heldout_ : the nested estimate's predictions of the given rewards (``HeldOutPredictions``)
     chosen_ : the candidate used: a member name, ``"stack"`` or ``"stack_graph"``
     weights_ : member name to stacking weight, and ``"intercept"`` (for a stack)
     cv_mse_ : candidate to its K-fold cross-validated error on the given rewards
@@ -207,13 +225,29 @@ class StackedRewards(Estimator):
             return self._fit(t)
 
     def _member(self, name: str, seed: int, validation_fraction: float) -> Any:
+        base, flag = split_member(name)
+        extra = self.member_params or {}
         params = {
-            "next_observations": self.next_observations_,
-            **(self.member_params or {}).get(name, {}),
+            "next_observations": self.next_observations_ if flag is None else flag,
+            **extra.get(base, {}),
+            **(extra.get(name, {}) if name != base else {}),
         }
         return make_method(
-            name, random_state=seed, validation_fraction=validation_fraction, **params
+            base, random_state=seed, validation_fraction=validation_fraction, **params
         )
+
+    def _effective_members(self) -> tuple[str, ...]:
+        """The members, less those that repeat an earlier one once ``next_observations`` is
+        settled (``mlp-next`` beside ``mlp`` on a dataset without next states)."""
+        out: list[str] = []
+        seen: set[tuple[str, bool]] = set()
+        for name in self.members:
+            base, flag = split_member(name)
+            config = (base, self.next_observations_ if flag is None else flag)
+            if config not in seen:
+                seen.add(config)
+                out.append(name)
+        return tuple(out)
 
     def _fit(self, t: Transitions) -> StackedRewards:
         started = time.perf_counter()
@@ -222,22 +256,25 @@ class StackedRewards(Estimator):
         self.labelled_ = lab
         self.n_samples_ = len(t)
         self.fingerprint_ = fingerprint(t)
-        self.next_observations_ = (
-            t.next_observations is not None
-            if self.next_observations is None
-            else bool(self.next_observations)
-        )
         self.validation_: dict[str, Any] = {
             "mse": float("nan"),
             "pearson": float("nan"),
             "n": 0,
             "folds": 0,
         }
+        self.heldout_ = HeldOutPredictions.empty()
         self.chosen_ = "trivial"
         self.weights_: dict[str, float] = {}
         self.cv_mse_: dict[str, float] = {}
         self.folds_: list[IntArray] = []
-        members = tuple(self.members)
+        self.next_observations_ = (
+            t.next_observations is not None
+            if self.next_observations is None
+            else bool(self.next_observations)
+        )
+        members = self._effective_members()
+        # the first TRAIN member's graphs carry the graph candidate and the re-solves
+        graph_member = next((m for m in members if split_member(m)[0] == "train"), None)
         self.oof_: F64 = np.empty((len(members), 0))
         self.member_labels_seen_: list[list[IntArray]] = []
         self.diagnostics_: dict[str, Any] = {"members": list(members), "seconds": {}}
@@ -300,7 +337,7 @@ class StackedRewards(Estimator):
                 seen[m].append(np.flatnonzero(est.labelled_))
                 oof[m, fold] = values[fold]
                 bag[m, ~lab] += values[~lab] / K
-                if name == "train":
+                if name == graph_member:
                     graph = getattr(est, "graph_", None)
                     solve_s = float(est.diagnostics_.get("seconds", {}).get("solve", 0.0))
                     if graph is not None and solve_s > SLOW_SOLVE_SECONDS:
@@ -327,7 +364,7 @@ class StackedRewards(Estimator):
         t0 = time.perf_counter()
         combiner = _Combiner(rewards, lab, folds, oof, members, graphs)
         candidates = [*members, STACK]
-        has_graph = "train" in members and all(g is not None for g in graphs)
+        has_graph = graph_member is not None and all(g is not None for g in graphs)
         if self.graph_residuals and has_graph:
             candidates.append(STACK_GRAPH)
         elif self.graph_residuals:
@@ -356,6 +393,7 @@ class StackedRewards(Estimator):
                     }
                 )
             pred, truth = np.concatenate(preds), np.concatenate(truths)
+            self.heldout_ = HeldOutPredictions(np.concatenate([folds[o] for o in all_folds]), pred)
             self.validation_ = {
                 "mse": float(np.mean((pred - truth) ** 2)),
                 "pearson": pearson(pred, truth),
@@ -366,14 +404,14 @@ class StackedRewards(Estimator):
 
         # the missing rewards: TRAIN re-solved with every given reward on each fold's graph
         # (the unreachable nodes keep the fold fit's own fallback)
-        if has_graph and self._uses(chosen, members, combiner, "train"):
-            m_t = members.index("train")
+        if has_graph and self._uses(chosen, members, combiner, str(graph_member)):
+            m_t = members.index(str(graph_member))
             bag[m_t, ~lab] = 0.0
             for g, ans in zip(graphs, answers, strict=True):
                 bag[m_t, ~lab] += combiner.solve(g, lab, rewards, fallback=ans)[~lab] / K
         if self.final != "bag":
             for m, name in enumerate(members):
-                if name == "train" or not self._uses(chosen, members, combiner, name):
+                if name == graph_member or not self._uses(chosen, members, combiner, name):
                     continue
                 t1 = time.perf_counter()
                 est = self._member(name, seed, 0.0)
@@ -468,6 +506,7 @@ class StackedRewards(Estimator):
         val = dict(est.validation_)
         val.setdefault("folds", 1 if val.get("n") else 0)
         self.validation_ = val
+        self.heldout_ = est.heldout_
         self.chosen_ = name
         self.diagnostics_["degraded"] = reason
         self.diagnostics_["member_diagnostics"] = {

@@ -54,7 +54,13 @@ from rewardprop.graph.model import EdgeModel
 from rewardprop.graph.neighbours import BACKENDS, resolve_device
 from rewardprop.solve import SOLVERS, SolveResult, SparseGraph
 from rewardprop.threads import limited_threads
-from rewardprop.validation import HeldOut, Validation, hold_out, solve_folds
+from rewardprop.validation import (
+    HeldOut,
+    HeldOutPredictions,
+    Validation,
+    hold_out,
+    solve_folds,
+)
 
 F64 = npt.NDArray[np.float64]
 BoolArray = npt.NDArray[np.bool_]
@@ -119,7 +125,11 @@ class RewardPropagator(Estimator):
         The p of the factor distance rho.
     f : {"linear", "mlp"}, default "linear"
         The edge energy: ``sum_f theta_f rho_f^2`` or a Linear-ReLU-Linear network.
-    solver : {"auto", "direct", "gmres", "bicgstab", "fixed_point"}, default "auto"
+    solver : str, default "auto"
+        One of ``rewardprop.solve.SOLVERS``: "auto", "direct", "gmres", "amg_gmres",
+        "bicgstab", "fixed_point", "torch_gmres".
+        See :func:`rewardprop.solve.harmonic_solve`; "auto" adds a multigrid preconditioner
+        (pyamg) when plain GMRES stalls.
     exact : bool, default False
         Dense, paper-faithful computation (a full Z x Z graph); for small Z and as a test oracle.
     slice_size : int or None
@@ -164,6 +174,8 @@ class RewardPropagator(Estimator):
         Learned theta per factor (0 for factors whose columns were all constant).
     validation_ : dict
         ``mse``, ``pearson``, ``n`` and ``folds`` on held-out labels (NaN and 0 without).
+    heldout_ : HeldOutPredictions
+        Those held-out labels' positions and predictions (for calibrated intervals).
     n_iter_ : int
     residual_ : float
         Relative residual of the final solve.
@@ -302,6 +314,7 @@ class RewardPropagator(Estimator):
     def _defaults(self) -> None:
         self.factor_weights_: dict[str, float] = {n: float("nan") for n in self.factor_names_}
         self.validation_ = Validation()
+        self.heldout_ = HeldOutPredictions.empty()
         self.n_iter_ = 0
         self.residual_ = 0.0
         self.n_unreachable_ = 0
@@ -440,12 +453,16 @@ class RewardPropagator(Estimator):
         self.n_iter_ = max(s.n_iter for s in solves)
         self.residual_ = max(s.residual for s in solves)
         self.solver_ = solves[-1].solver
-        vals = [r.val for _, r in results if r.val["n"]]
+        vals = [(sl, r.val) for sl, r in results if r.val["n"]]
         if vals:
             self.validation_ = Validation.score(
-                np.concatenate([v["pred"] for v in vals]),
-                np.concatenate([v["truth"] for v in vals]),
-                max(int(v["folds"]) for v in vals),
+                np.concatenate([v["pred"] for _, v in vals]),
+                np.concatenate([v["truth"] for _, v in vals]),
+                max(int(v["folds"]) for _, v in vals),
+            )
+            self.heldout_ = HeldOutPredictions(
+                np.concatenate([v["index"] + int(sl.start or 0) for sl, v in vals]),
+                np.concatenate([v["pred"] for _, v in vals]),
             )
         first = results[0][1]
         theta_full = np.zeros(len(spec))

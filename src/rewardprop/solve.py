@@ -24,17 +24,18 @@ from rewardprop.errors import ConvergenceWarning, DegenerateInputWarning, InputE
 
 F64 = npt.NDArray[np.float64]
 BoolArray = npt.NDArray[np.bool_]
-Solver = Literal["auto", "direct", "gmres", "bicgstab", "fixed_point", "torch_gmres"]
-SOLVERS = ("auto", "direct", "gmres", "bicgstab", "fixed_point", "torch_gmres")
+Solver = Literal["auto", "direct", "gmres", "amg_gmres", "bicgstab", "fixed_point", "torch_gmres"]
+SOLVERS = ("auto", "direct", "gmres", "amg_gmres", "bicgstab", "fixed_point", "torch_gmres")
 #: edges lighter than this do not count as a path to a label: a set of nodes that escapes to
 #: the labels only through lighter edges makes the solve as ill-conditioned as 1 / weight
 EDGE_EPS = 1e-6
 #: "auto" may factorise directly up to this many unknowns, and uses GMRES beyond
 DIRECT_LIMIT = 20_000
-#: below DIRECT_LIMIT "auto" first tries this many GMRES iterations: a k-NN graph in many
-#: dimensions fills the LU factors (54 s at 10k humanoid nodes, GMRES 0.4 s on cheetah), but
-#: an ill-conditioned graph (near one-hot weights) needs the exact factorisation, which is
-#: what it falls back to when GMRES has not reached the tolerance itself
+#: "auto" first tries this many plain GMRES iterations (enough on well-conditioned graphs:
+#: cheetah 10k in 0.4 s); when they do not reach the tolerance, GMRES preconditioned by
+#: algebraic multigrid comes next (humanoid 10k: plain GMRES 595 iterations, with the
+#: multigrid 88 and 2.2 s with its set-up, the sparse LU 78 s: a k-NN graph in many
+#: dimensions fills the factors), and the factorisation only after that, below DIRECT_LIMIT
 QUICK_GMRES_ITER = 300
 GMRES_RESTART = 50
 
@@ -189,8 +190,27 @@ def _torch_gmres(
     return x.cpu().numpy().astype(np.float64), total
 
 
+def amg_preconditioner(A: sp.csr_matrix) -> spla.LinearOperator:
+    """One V-cycle of smoothed-aggregation multigrid (pyamg) for ``A = I - W_UU``.
+
+    A is a non-symmetric M-matrix (W is row-stochastic): aggregation groups the nodes that a
+    random walk moves between almost freely (the near-closed cycles that make the graph
+    ill-conditioned), and the coarse levels solve for them together.
+    """
+    import pyamg
+
+    ml = pyamg.smoothed_aggregation_solver(A, symmetry="nonsymmetric")
+    return ml.aspreconditioner(cycle="V")
+
+
 def _krylov(
-    method: str, A: sp.csr_matrix, b: F64, x0: F64, tol: float, maxiter: int
+    method: str,
+    A: sp.csr_matrix,
+    b: F64,
+    x0: F64,
+    tol: float,
+    maxiter: int,
+    M: spla.LinearOperator | None = None,
 ) -> tuple[F64, int]:
     count = [0]
 
@@ -207,6 +227,7 @@ def _krylov(
             restart=GMRES_RESTART,
             # scipy counts restart cycles; maxiter bounds the inner iterations
             maxiter=max(1, -(-maxiter // GMRES_RESTART)),
+            M=M,
             callback=cb,
             callback_type="pr_norm",
         )
@@ -239,10 +260,11 @@ def harmonic_solve(
     x0 : (Z,) initial values for the iterative solvers (default: one propagation step from
         the mean given reward)
     device : where ``torch_gmres`` runs; on a CUDA device ``auto`` starts with it
-    solver : ``auto`` (direct up to DIRECT_LIMIT unknowns, GMRES beyond; torch GMRES on
-        CUDA), ``direct``, ``gmres``, ``bicgstab``, ``fixed_point`` or ``torch_gmres``. Each
-        solve's relative residual is checked; a solver that misses ``tol`` by more than 100x
-        is replaced by the next one.
+    solver : ``auto`` (plain GMRES for QUICK_GMRES_ITER iterations, then GMRES preconditioned
+        by algebraic multigrid, then the direct factorisation up to DIRECT_LIMIT unknowns;
+        torch GMRES on CUDA), ``direct``, ``gmres``, ``amg_gmres``, ``bicgstab``,
+        ``fixed_point`` or ``torch_gmres``. Each solve's relative residual is checked; a
+        solver that misses ``tol`` by more than 100x is replaced by the next one.
     """
     if solver not in SOLVERS:
         raise InputError("solver", f"unknown solver {solver!r}", f"use one of {SOLVERS}")
@@ -283,8 +305,8 @@ def harmonic_solve(
     elif device.startswith("cuda"):
         order = ["torch_gmres"]
     else:
-        order = ["quick_gmres", "direct"] if m <= DIRECT_LIMIT else ["gmres"]
-    for fallback_solver in ("gmres", "direct", "bicgstab"):
+        order = ["quick_gmres", "amg_gmres"] + (["direct"] if m <= DIRECT_LIMIT else [])
+    for fallback_solver in ("amg_gmres", "gmres", "direct", "bicgstab"):
         if fallback_solver not in order:
             order.append(fallback_solver)
     if x0 is None:
@@ -302,6 +324,8 @@ def harmonic_solve(
             it = 1
         elif name == "quick_gmres":
             x, it = _krylov("gmres", A, b, x_start, tol, QUICK_GMRES_ITER)
+        elif name == "amg_gmres":
+            x, it = _krylov("gmres", A, b, x_start, tol, maxiter, M=amg_preconditioner(A))
         elif name == "fixed_point":
             x, it = _fixed_point(W_ff, b, x_start, tol, maxiter)
         elif name == "torch_gmres":
@@ -313,7 +337,9 @@ def harmonic_solve(
             if res <= tol:
                 best = (res, x, "gmres", it)
                 break
-            continue  # expected on ill-conditioned graphs: the factorisation comes next
+            # expected on ill-conditioned graphs: the multigrid comes next, from here
+            x_start = x if np.all(np.isfinite(x)) else x_start
+            continue
         if best is None or res < best[0]:
             best = (res, x, name, it)
         if res <= 100 * tol:

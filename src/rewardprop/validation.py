@@ -52,6 +52,25 @@ class Validation(Mapping[str, Any]):
 
 
 @dataclass(frozen=True)
+class HeldOutPredictions:
+    """The held-out given rewards behind a :class:`Validation`, for calibration (intervals).
+
+    ``index``: their positions in the dataset; ``pred``: each one's prediction from a fit that
+    did not see it. Empty (``HeldOutPredictions.empty()``) when nothing was held out.
+    """
+
+    index: I64
+    pred: F64
+
+    @classmethod
+    def empty(cls) -> HeldOutPredictions:
+        return cls(np.empty(0, dtype=np.int64), np.empty(0))
+
+    def __len__(self) -> int:
+        return int(self.index.size)
+
+
+@dataclass(frozen=True)
 class HeldOut:
     """A random order of the labelled nodes: the first ``n_val`` are held out of the fit."""
 
@@ -125,6 +144,7 @@ def solve_folds(
         "n": int(sum(f.size for f in used)),
         "folds": len(used),
         "scale_fold_reused": bool(searched and len(used) == 1 and len(folds) == 1),
+        "index": np.concatenate(used).astype(np.int64),
         "pred": np.concatenate(preds),
         "truth": np.concatenate(truths),
     }

@@ -23,7 +23,7 @@ from rewardprop.estimator import (
 from rewardprop.factors import parse_factor_spec
 from rewardprop.graph.features import FeatureLayout, build_layout
 from rewardprop.threads import limited_threads
-from rewardprop.validation import Validation, hold_out
+from rewardprop.validation import HeldOutPredictions, Validation, hold_out
 
 F64 = npt.NDArray[np.float64]
 
@@ -36,6 +36,7 @@ class BaselineModel(Estimator):
     ``next_observations`` as constructor arguments. Like
     :class:`RewardPropagator`, a fit holds out ``validation_fraction`` of the given rewards
     (when at least 10 are given), predicts them as if missing, and reports ``validation_``
+    (their positions and predictions in ``heldout_``)
     before the final fit on every label; 0 skips that second fit. Degenerate input (every
     reward given, every given reward equal) gets the only possible answer, with a warning.
     """
@@ -66,6 +67,7 @@ class BaselineModel(Estimator):
         lab = t.labelled_mask
         out = np.array(t.rewards, dtype=np.float64)
         self.validation_ = Validation()
+        self.heldout_ = HeldOutPredictions.empty()
         self.labelled_ = lab.copy()
         self.n_samples_ = len(t)
         self.fingerprint_ = fingerprint(t)
@@ -93,6 +95,7 @@ class BaselineModel(Estimator):
             pred = np.array(out)
             pred[~train] = self._predict_missing(X, out, train, t)
             self.validation_ = Validation.score(pred[val], out[val], folds=1)
+            self.heldout_ = HeldOutPredictions(val.astype(np.int64), pred[val])
         out[~lab] = self._predict_missing(X, out, lab, t)
         self.transduction_ = out
         return self
