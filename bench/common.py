@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import argparse
 import os
 import platform
 from collections.abc import Sequence
@@ -43,6 +44,22 @@ def markdown_table(rows: Sequence[dict[str, Any]], cols: Sequence[str]) -> list[
 
 
 DATA = Path(__file__).parent / "data"
+
+
+def add_study_options(
+    ap: argparse.ArgumentParser, tasks: Sequence[str], transitions: int, results: Path
+) -> argparse.ArgumentParser:
+    """The options every resumable study over the study tasks takes: ``--tasks``,
+    ``--seeds``, ``--workers``, ``--transitions``, ``--results``, ``--data``, ``--plot-only``."""
+    ap.add_argument("--tasks", nargs="+", default=list(tasks))
+    ap.add_argument("--seeds", nargs="+", type=int, default=[0, 1, 2])
+    ap.add_argument("--workers", type=int, default=1)
+    ap.add_argument("--transitions", type=int, default=transitions)
+    ap.add_argument("--results", type=Path, default=results)
+    ap.add_argument("--data", type=Path, default=DATA)
+    ap.add_argument("--plot-only", action="store_true", help="only the Markdown and the plots")
+    return ap
+
 
 #: Transitions per benchmark dataset (40 Meta-World episodes of 500 steps, 20 dm_control
 #: episodes of 1000): small enough that every method runs in seconds on two cores.

@@ -31,7 +31,17 @@ console = Console(stderr=True)
 out = Console()
 
 #: stages of `infer`, in order, for the progress bar
-INFER_STAGES = ("read", "standardise", "fit", "neighbours", "graph", "validate", "solve", "write")
+INFER_STAGES = (
+    "read",
+    "standardise",
+    "fit",
+    "neighbours",
+    "graph",
+    "validate",
+    "solve",
+    "intervals",
+    "write",
+)
 
 
 def _bar() -> Progress:
@@ -185,6 +195,23 @@ def _in_out(source: str, target: str, **outputs: Path | None) -> tuple[Any, Any]
 # options shared by several commands: one definition each
 SeedOpt = Annotated[int, typer.Option(help="random seed (same seed, same result)")]
 JsonOpt = Annotated[bool, typer.Option("--json", help="print JSON")]
+ValidationOpt = Annotated[float, typer.Option(help="share of given rewards held out")]
+NextObsOpt = Annotated[
+    bool | None,
+    typer.Option(
+        "--next-obs/--no-next-obs",
+        help="every method also sees next_observations (the state after the step); "
+        "default: the stack uses them when IN has them, the others do not",
+    ),
+]
+MethodOpt = Annotated[
+    str,
+    typer.Option(
+        help="stack (the default: TRAIN, the MLP and Phi_GCN combined per dataset by "
+        "held-out error), train (the paper's TRAIN alone) or a baseline: knn, mlp, "
+        "gaussian_lp, zero, tgr, phi_gcn"
+    ),
+]
 PolicyDeviceOpt = Annotated[str, typer.Option(help="cpu, auto, cuda or cuda:N")]
 ThreadsOpt = Annotated[
     int | None, typer.Option(help="torch/BLAS threads (default 1, or $REWARDPROP_THREADS)")
@@ -196,14 +223,7 @@ ThreadsOpt = Annotated[
 def infer(
     source: Annotated[str, typer.Argument(metavar="IN", help=".npz, .h5/.hdf5 or minari:ID")],
     target: Annotated[str, typer.Argument(metavar="OUT", help=".npz, .h5/.hdf5 or minari:ID")],
-    method: Annotated[
-        str,
-        typer.Option(
-            help="stack (the default: TRAIN, the MLP and Phi_GCN combined per dataset by "
-            "held-out error), train (the paper's TRAIN alone) or a baseline: knn, mlp, "
-            "gaussian_lp, zero, tgr, phi_gcn"
-        ),
-    ] = DEFAULT_METHOD,
+    method: MethodOpt = DEFAULT_METHOD,
     factors: Annotated[
         str,
         typer.Option(
@@ -223,14 +243,7 @@ def infer(
     slice_size: Annotated[
         int | None, typer.Option(help="the paper's sequential slices of this many transitions")
     ] = None,
-    next_obs: Annotated[
-        bool | None,
-        typer.Option(
-            "--next-obs/--no-next-obs",
-            help="every method also sees next_observations (the state after the step); "
-            "default: the stack uses them when IN has them, the others do not",
-        ),
-    ] = None,
+    next_obs: NextObsOpt = None,
     episode_edges: Annotated[
         bool, typer.Option(help="also join consecutive transitions of each episode")
     ] = False,
@@ -241,7 +254,15 @@ def infer(
         str | None,
         typer.Option(help="use this array of IN as the state (e.g. pixels, with --factors pixels)"),
     ] = None,
-    validation: Annotated[float, typer.Option(help="share of given rewards held out")] = 0.2,
+    validation: ValidationOpt = 0.2,
+    intervals: Annotated[
+        bool,
+        typer.Option(
+            help="write reward_lower, reward_upper and reward_std beside the rewards "
+            "(conformal intervals calibrated on the held-out labels)"
+        ),
+    ] = True,
+    confidence: Annotated[float, typer.Option(help="the intervals' coverage")] = 0.9,
     neighbours: Annotated[str, typer.Option(help="auto, flat, hnsw, ivf, torch")] = "auto",
     device: Annotated[str, typer.Option(help="auto, cpu or cuda")] = "auto",
     seed: SeedOpt = 0,
@@ -252,7 +273,10 @@ def infer(
     from rewardprop.baselines import make_method
     from rewardprop.data.io import read_dataset, write_dataset
     from rewardprop.propagator import RewardPropagator
+    from rewardprop.uncertainty import attach_intervals, check_confidence, with_intervals
 
+    if intervals:
+        check_confidence(confidence)
     src_loc, dst_loc = _in_out(source, target, report=report)
     started = time.perf_counter()
     with _progress(len(INFER_STAGES), "read") as stage:
@@ -285,13 +309,23 @@ def infer(
             )
             model = make_method(method, **common, **extra)
             stage(f"fit {method}")
-        model.fit(data if observations is None else data.with_observations_from(observations))
+        fitted = data if observations is None else data.with_observations_from(observations)
+        model.fit(fitted)
+        iv, intervals_s = None, 0.0
+        if intervals:
+            stage("intervals")
+            t0 = time.perf_counter()
+            iv = attach_intervals(model, fitted, confidence)
+            intervals_s = time.perf_counter() - t0
         stage("write")
         t0 = time.perf_counter()
-        write_dataset(model.transform(data), dst_loc)
+        write_dataset(with_intervals(model.transform(data), iv), dst_loc)
         write_s = time.perf_counter() - t0
     total = time.perf_counter() - started
     rep = _report(model, data, source, target, read_s, write_s, total)
+    if iv is not None:
+        rep["intervals"] = iv.summary()
+        rep["seconds"]["intervals"] = intervals_s
     _print_report(rep)
     if report is not None:
         from rewardprop.data.io import write_json
@@ -368,9 +402,137 @@ def _print_report(rep: dict[str, Any]) -> None:
     top = sorted(rep["factor_weights"].items(), key=lambda kv: -abs(kv[1]) if kv[1] == kv[1] else 0)
     if top:
         table.add_row("top factors", ", ".join(f"{n} {_fmt(w)}" for n, w in top[:5]))
+    iv = rep.get("intervals")
+    if iv is not None:
+        table.add_row("intervals", _interval_line(iv))
     secs = rep["seconds"]
     table.add_row("seconds", ", ".join(f"{k} {v:.2f}" for k, v in secs.items()))
     out.print(table)
+
+
+def _interval_line(iv: dict[str, Any]) -> str:
+    if iv["quantile"] == float("inf"):
+        return (
+            f"{iv['confidence']:.0%}: not calibrated ({iv['n_calibration']} held-out labels), "
+            "the given rewards' range"
+        )
+    return (
+        f"{iv['confidence']:.0%}: mean width {_fmt(iv['mean_width'])}, "
+        f"{iv['wide_share']:.1%} wide (> {_fmt(iv['wide_threshold'])}); "
+        f"calibrated on {iv['n_calibration']} held-out labels"
+    )
+
+
+@app.command()
+@_command
+def suggest(
+    source: Annotated[str, typer.Argument(metavar="IN", help=".npz, .h5/.hdf5 or minari:ID")],
+    target: Annotated[
+        Path, typer.Argument(metavar="OUT", help="the annotator's file: .npz or .csv")
+    ],
+    budget: Annotated[int, typer.Option(help="how many transitions to label next")],
+    strategy: Annotated[
+        str,
+        typer.Option(
+            help="graph (expected error reduction on the neighbour graph), uncertainty "
+            "(widest intervals), gsx (greedy sampling on the inputs) or random"
+        ),
+    ] = "graph",
+    method: MethodOpt = DEFAULT_METHOD,
+    next_obs: NextObsOpt = None,
+    validation: ValidationOpt = 0.2,
+    seed: SeedOpt = 0,
+    report: Annotated[
+        Path | None, typer.Option(help="the JSON report (default: OUT with the suffix .json)")
+    ] = None,
+    threads: ThreadsOpt = None,
+) -> None:
+    """Pick the unlabelled transitions of IN whose labels would help most; write them to OUT
+    for an annotator (fill in `reward`, then run `rewardprop label`)."""
+    from rewardprop.active import FITTED
+    from rewardprop.active import suggest as suggest_transitions
+    from rewardprop.data.annotations import (
+        annotation_arrays,
+        check_suffix,
+        dataset_digest,
+        write_annotations,
+    )
+    from rewardprop.data.io import parse_location, read_dataset, write_json
+
+    check_suffix(target, "OUT")
+    report = report if report is not None else target.with_suffix(".json")
+    src_loc = parse_location(source, "IN")
+    _check_paths({"IN": src_loc}, {"OUT": target, "report": report})
+    data = read_dataset(src_loc)
+    params: dict[str, Any] = {"validation_fraction": validation}
+    if next_obs is not None:
+        params["next_observations"] = next_obs
+    fits = strategy in FITTED
+    with _progress(2, f"fit {method}" if fits else strategy) as stage:
+        picked = suggest_transitions(
+            data, budget, strategy, method=method, seed=seed, method_params=params
+        )
+        stage("write")
+        arrays = annotation_arrays(data, picked.index, picked.score)
+        write_annotations(arrays, target)
+    rows = [
+        {"index": int(i), "episode": int(e), "step": int(s), "score": _json_number(float(v))}
+        for i, e, s, v in zip(
+            arrays["index"], arrays["episode"], arrays["step"], arrays["score"], strict=True
+        )
+    ]
+    rep = {
+        "input": source,
+        "output": str(target),
+        "strategy": strategy,
+        "dataset": dataset_digest(data),
+        "n_transitions": len(data),
+        "n_labelled": data.n_labelled,
+        "n_unlabelled": len(data) - data.n_labelled,
+        **{k: v for k, v in picked.details.items()},
+        "suggestions": rows,
+    }
+    write_json(report, rep)
+    table = Table(title="rewardprop suggest", show_header=False)
+    table.add_row("transitions", f"{len(data):,} ({data.n_labelled:,} labelled)")
+    table.add_row("strategy", strategy + (f" on {rep['method']}" if fits else ""))
+    if fits and rep["validation"].get("n"):
+        val = rep["validation"]
+        table.add_row("held-out accuracy", f"MSE {_fmt(val['mse'])} on {val['n']} held-out labels")
+    if "intervals" in rep:
+        table.add_row("intervals", _interval_line(rep["intervals"]))
+    table.add_row("picked", f"{len(rows):,} transitions in {rep['seconds']:.1f} s")
+    table.add_row("wrote", f"{target} (fill in 'reward'), report {report}")
+    out.print(table)
+
+
+def _json_number(x: float) -> float | None:
+    return None if x != x else x
+
+
+@app.command()
+@_command
+def label(
+    source: Annotated[str, typer.Argument(metavar="IN", help="the dataset `suggest` read")],
+    labels: Annotated[
+        Path, typer.Argument(metavar="LABELS", help="`suggest`'s file with rewards filled in")
+    ],
+    target: Annotated[str, typer.Argument(metavar="OUT", help=".npz, .h5/.hdf5 or minari:ID")],
+) -> None:
+    """Merge the rewards an annotator filled into LABELS back into IN; write OUT."""
+    from rewardprop.data.annotations import merge_labels, read_labels
+    from rewardprop.data.io import parse_location, read_dataset, write_dataset
+
+    src_loc, dst_loc = parse_location(source, "IN"), parse_location(target, "OUT")
+    _check_paths({"IN": src_loc, "LABELS": labels}, {"OUT": dst_loc})
+    data = read_dataset(src_loc)
+    merged = merge_labels(data, read_labels(labels))
+    write_dataset(merged.transitions, dst_loc)
+    blank = f", {merged.n_blank:,} left blank" if merged.n_blank else ""
+    out.print(
+        f"merged {merged.n_labelled:,} rewards{blank}: {merged.transitions.n_labelled:,} of "
+        f"{len(data):,} transitions labelled; wrote {target}"
+    )
 
 
 @app.command()

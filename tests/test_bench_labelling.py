@@ -1,0 +1,77 @@
+"""bench/uncertainty.py and bench/active_labelling.py end to end on a tiny budget: rows,
+report and plot, then a resumed rerun that adds nothing."""
+
+from __future__ import annotations
+
+import csv
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+BENCH = Path(__file__).resolve().parents[1] / "bench"
+sys.path.insert(0, str(BENCH))
+
+import active_labelling  # noqa: E402  (bench/ is not a package)
+import uncertainty  # noqa: E402
+from common import DATA  # noqa: E402
+from reward_accuracy import TASKS, TRANSITIONS  # noqa: E402
+
+TASK = "metaworld/reach-v3"
+
+
+def test_defaults_run_the_study() -> None:
+    args = uncertainty.parser().parse_args([])
+    assert (args.tasks, args.ratios, args.seeds) == (list(TASKS), [0.01, 0.05, 0.1, 0.2], [0, 1, 2])
+    assert (args.results, args.data, args.transitions) == (BENCH / "results", DATA, TRANSITIONS)
+    args = active_labelling.parser().parse_args([])
+    assert args.strategies == ["graph", "uncertainty", "gsx", "random"]
+    assert args.fractions[0] == 0.01 and args.fractions[-1] == 0.1 and len(args.tasks) == 15
+
+
+def _run(script: str, *extra: str) -> str:
+    cmd = [sys.executable, str(BENCH / script), "--tasks", TASK, "--seeds", "0", *extra]
+    env = {**os.environ, "OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}
+    proc = subprocess.run(cmd, capture_output=True, text=True, env=env, timeout=600, check=False)
+    assert proc.returncode == 0, proc.stdout[-2000:] + proc.stderr[-4000:]
+    return proc.stdout
+
+
+def _rows(path: Path) -> list[dict[str, str]]:
+    with path.open(newline="") as fh:
+        return list(csv.DictReader(fh))
+
+
+@pytest.mark.sim
+@pytest.mark.slow
+def test_both_studies_end_to_end(tmp_path: Path) -> None:
+    pytest.importorskip("metaworld")
+    common = ["--transitions", "1000", "--results", str(tmp_path), "--data", str(tmp_path)]
+    out = _run("uncertainty.py", "--ratios", "0.1", *common)
+    assert "0 rows already in, 1 to run" in out
+    rows = _rows(tmp_path / "uncertainty.csv")
+    assert len(rows) == 1 and rows[0]["task"] == TASK
+    cov = float(rows[0]["coverage90"])
+    assert 0.5 <= cov <= 1.0
+    assert float(rows[0]["coverage50"]) <= float(rows[0]["coverage95"])
+    assert (tmp_path / "uncertainty_reliability.png").stat().st_size > 0
+    assert "Calibration" in (tmp_path / "uncertainty.md").read_text()
+    assert "1 rows already in, 0 to run" in _run("uncertainty.py", "--ratios", "0.1", *common)
+
+    fractions = ["--fractions", "0.03", "0.05", "--strategies", "random", "graph"]
+    out = _run("active_labelling.py", *fractions, *common)
+    assert "0 rows already in, 2 runs to make" in out
+    rows = _rows(tmp_path / "active_labelling.csv")
+    assert [(r["strategy"], r["label_fraction"], r["n_labelled"]) for r in rows] == [
+        ("random", "0.03", "30"),
+        ("random", "0.05", "50"),
+        ("graph", "0.03", "30"),
+        ("graph", "0.05", "50"),
+    ]  # one worker: the jobs finish in order
+    # the same start: 1 mask, 1 seed, so both strategies' first rows are equal
+    first = {r["strategy"]: r["mse"] for r in rows if r["label_fraction"] == "0.03"}
+    assert first["random"] == first["graph"]
+    assert (tmp_path / "active_labelling.png").stat().st_size > 0
+    assert "4 rows already in, 0 runs to make" in _run("active_labelling.py", *fractions, *common)
