@@ -304,3 +304,29 @@ def test_an_ill_conditioned_graph_gets_the_multigrid_not_the_factorisation() -> 
     assert res.solver == "amg_gmres"
     assert res.residual <= 1e-10
     np.testing.assert_allclose(res.values, np.linspace(0.0, 1.0, n), atol=1e-6)
+
+
+def test_the_multigrid_solve_reproduces_bit_for_bit() -> None:
+    n = 3_000
+    i = np.arange(1, n - 1)
+    W = sp.csr_matrix(
+        (
+            np.r_[np.full(2 * i.size, 0.5), 1.0, 1.0],
+            (np.r_[i, i, 0, n - 1], np.r_[i - 1, i + 1, 1, n - 2]),
+        ),
+        shape=(n, n),
+    )
+    lab = np.zeros(n, dtype=bool)
+    lab[[0, n - 1]] = True
+    rewards = np.r_[np.zeros(n - 1), 1.0]
+    # pyamg draws from numpy's global random state: whatever state the caller left there,
+    # the answer is the same, and the state is left as it was
+    np.random.seed(1)
+    a = harmonic_solve(W, lab, rewards, solver="amg_gmres", tol=1e-4).values
+    after = np.random.random()
+    np.random.seed(2)
+    b = harmonic_solve(W, lab, rewards, solver="amg_gmres", tol=1e-4).values
+    np.testing.assert_array_equal(a, b)
+    np.random.seed(1)
+    harmonic_solve(W, lab, rewards, solver="amg_gmres", tol=1e-4)
+    assert np.random.random() == after

@@ -199,7 +199,14 @@ def amg_preconditioner(A: sp.csr_matrix) -> spla.LinearOperator:
     """
     import pyamg
 
-    ml = pyamg.smoothed_aggregation_solver(A, symmetry="nonsymmetric")
+    # pyamg's spectral-radius estimate starts from numpy's global random state: seeded here
+    # (and the caller's state restored) so that a seeded run reproduces bit for bit
+    state = np.random.get_state()
+    try:
+        np.random.seed(0)
+        ml = pyamg.smoothed_aggregation_solver(A, symmetry="nonsymmetric")
+    finally:
+        np.random.set_state(state)
     return ml.aspreconditioner(cycle="V")
 
 
