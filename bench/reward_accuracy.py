@@ -232,7 +232,18 @@ def _init_worker() -> None:
     warnings.simplefilter("ignore")
 
 
-def run_job(job: Job, transitions: int) -> tuple[Job, dict[str, Any], dict[str, Any] | None]:
+Result = tuple[Job, dict[str, Any], dict[str, Any] | None, dict[str, Any] | None]
+
+
+def interval_table() -> CsvTable:
+    """``uncertainty.csv``: the default's runs here at ``uncertainty.RATIOS`` give its rows
+    (the same fits ``bench/uncertainty.py`` would make, which then skips them)."""
+    import uncertainty
+
+    return CsvTable(RESULTS / "uncertainty.csv", uncertainty.COLUMNS, key=uncertainty.key)
+
+
+def run_job(job: Job, transitions: int) -> Result:
     from rewardprop.study import masked_run
 
     task = job["task"]
@@ -287,7 +298,15 @@ def run_job(job: Job, transitions: int) -> tuple[Job, dict[str, Any], dict[str, 
             "seconds": round(result.seconds, 3),
         }
     _save_predictions(job, result)
-    return job, row, diag
+    intervals = None
+    if method == DEFAULT and not job["option"]:
+        import uncertainty
+
+        if float(job["label_ratio"]) in uncertainty.RATIOS:
+            intervals = uncertainty.interval_row(
+                result, task, DEFAULT, float(job["label_ratio"]), seed
+            )
+    return job, row, diag, intervals
 
 
 def _diagnostics(job: Job, result: ScoredFit) -> dict[str, Any]:
@@ -332,12 +351,17 @@ def run(todo: list[Job], transitions: int, workers: int) -> None:
     t0 = time.perf_counter()
     count = 0
 
-    def done(job: Job, result: tuple[Job, dict[str, Any], dict[str, Any] | None]) -> None:
+    intervals = interval_table()
+    finished = intervals.finished_keys()
+
+    def done(job: Job, result: Result) -> None:
         nonlocal count
-        _, row, diag = result
+        _, row, diag, interval_row = result
         (OPTIONS_TABLE if job["option"] else MAIN_TABLE).append(row)
         if diag is not None:
             (DIAG_TABLE if job["method"] == "train" else DEFAULT_TABLE).append(diag)
+        if interval_row is not None and interval_row_key(interval_row) not in finished:
+            intervals.append(interval_row)
         count += 1
         el = time.perf_counter() - t0
         print(
@@ -350,6 +374,12 @@ def run(todo: list[Job], transitions: int, workers: int) -> None:
 
     work = functools.partial(run_job, transitions=transitions)
     run_jobs(todo, work, done, workers, initializer=_init_worker)
+
+
+def interval_row_key(row: dict[str, Any]) -> Any:
+    import uncertainty
+
+    return uncertainty.key(row)
 
 
 def main() -> None:

@@ -19,13 +19,16 @@ import argparse
 import time
 import warnings
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
 from common import add_study_options, markdown_table, study_dataset
 from reward_accuracy import TASKS, TRANSITIONS
 from runner import CsvTable, run_jobs
+
+if TYPE_CHECKING:
+    from rewardprop.study import ScoredFit
 
 RESULTS = Path(__file__).parent / "results"
 RATIOS = (0.01, 0.05, 0.1, 0.2)
@@ -63,14 +66,23 @@ def key(row: Any) -> tuple[str, str, float, int]:
 def work(job: Job) -> dict[str, Any]:
     from rewardprop.study import masked_run
     from rewardprop.threads import limited_threads
-    from rewardprop.uncertainty import coverage, reward_intervals
 
     task, method, ratio, seed, transitions, folder = job
     data = study_dataset(task, transitions, folder=Path(folder))
     with warnings.catch_warnings(), limited_threads():
         warnings.simplefilter("ignore")
         run = masked_run(data, method, ratio, seed)
-        assert run.truth is not None
+    return interval_row(run, task, method, ratio, seed)
+
+
+def interval_row(run: ScoredFit, task: str, method: str, ratio: float, seed: int) -> dict[str, Any]:
+    """The row of one scored fit: its intervals at every level against the hidden truth
+    (also called by ``reward_accuracy.py`` on its default runs, which are the same fits)."""
+    from rewardprop.uncertainty import coverage, reward_intervals
+
+    assert run.truth is not None
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
         t0 = time.perf_counter()
         ivs = {c: reward_intervals(run.model, run.masked, confidence=c) for c in LEVELS}
         interval_seconds = (time.perf_counter() - t0) / len(LEVELS)

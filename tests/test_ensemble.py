@@ -268,7 +268,7 @@ def test_a_slow_graph_gets_no_extra_solves(monkeypatch: pytest.MonkeyPatch) -> N
     np.testing.assert_array_equal(est.transduction_[lab], np.asarray(t.rewards)[lab])
 
 
-@pytest.mark.parametrize("final", ["refit", "mean"])
+@pytest.mark.parametrize("final", ["bag", "refit", "mean"])
 def test_final_refit_or_mean(data: tuple[Transitions, np.ndarray], final: str) -> None:
     t, _ = data
     with warnings.catch_warnings():
@@ -279,7 +279,7 @@ def test_final_refit_or_mean(data: tuple[Transitions, np.ndarray], final: str) -
     given = np.asarray(t.rewards)[lab]
     assert given.min() <= est.transduction_.min() and est.transduction_.max() <= given.max()
     uses_knn = est.chosen_ == "knn" or est.weights_.get("knn", 0.0) > 0
-    assert ("refit knn" in est.diagnostics_["seconds"]) == uses_knn
+    assert ("refit knn" in est.diagnostics_["seconds"]) == (uses_knn and final != "bag")
 
 
 def test_next_observations_reach_every_member(monkeypatch: pytest.MonkeyPatch) -> None:

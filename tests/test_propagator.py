@@ -321,12 +321,12 @@ def test_the_multigrid_solve_reproduces_bit_for_bit() -> None:
     rewards = np.r_[np.zeros(n - 1), 1.0]
     # pyamg draws from numpy's global random state: whatever state the caller left there,
     # the answer is the same, and the state is left as it was
-    np.random.seed(1)
+    np.random.seed(1)  # noqa: NPY002
     a = harmonic_solve(W, lab, rewards, solver="amg_gmres", tol=1e-4).values
-    after = np.random.random()
-    np.random.seed(2)
+    after = np.random.random()  # noqa: NPY002
+    np.random.seed(2)  # noqa: NPY002
     b = harmonic_solve(W, lab, rewards, solver="amg_gmres", tol=1e-4).values
     np.testing.assert_array_equal(a, b)
-    np.random.seed(1)
+    np.random.seed(1)  # noqa: NPY002
     harmonic_solve(W, lab, rewards, solver="amg_gmres", tol=1e-4)
-    assert np.random.random() == after
+    assert np.random.random() == after  # noqa: NPY002

@@ -13,9 +13,10 @@ reward gets an out-of-fold (OOF) prediction from every member. Candidates for th
 
 Each candidate is scored by K-fold cross-validation over the OOF predictions (its weights
 fitted on K-1 folds, scored on the remaining one; the graph of the fold's own TRAIN fit),
-and the lowest error wins. The unlabelled rewards come from the K fold fits of each member
-(averaged; TRAIN's are re-solved on each fold's graph with every given reward), combined as
-the chosen candidate says, then clipped to the range of the given rewards.
+and the lowest error wins. The unlabelled rewards come from each member fitted once more on
+every given reward (the super learner's refit; TRAIN instead re-solves each fold's graph
+with every given reward and averages), combined as the chosen candidate says, then clipped
+to the range of the given rewards.
 
 The held-out estimate is nested: for each outer fold o the choice and the weights are made
 from the other folds alone (by the same cross-validation among them) and scored on fold o,
@@ -27,7 +28,8 @@ solved ``train_subfolds`` times, each time with one part of the fold hidden and 
 the given rewards known, so they see nearly the label density of the final solve; no
 prediction ever uses its own label.
 
-Cost: K fits of every member, and K * train_subfolds + K^2 + 2K sparse solves. With the
+Cost: K + 1 fits of every member (K for TRAIN), and K * train_subfolds + K^2 + 2K sparse
+solves. With the
 defaults (K = 3, three members) about 17-30 s at 10,000 transitions on a 2-core machine at
 one thread (Phi_GCN's fits take about 40 % of it). Beyond
 ``max_transitions`` (or with fewer than ``MIN_LABELS`` given rewards) the first member is
@@ -141,10 +143,12 @@ class StackedRewards(Estimator):
         solved this many times, each time with one part of the fold hidden and every other
         given reward known, so its OOF predictions see nearly the label density of the
         final solve (1 = the fold fit's own answer, with the whole fold hidden).
-    final : {"bag", "refit", "mean"}, default "bag"
+    final : {"bag", "refit", "mean"}, default "refit"
         The missing rewards of the MLP-like members (every member but TRAIN, whose graph is
-        re-solved with every given reward): the mean of their K fold fits (no extra fit),
-        one more fit on every given reward, or the mean of both.
+        re-solved with every given reward): one more fit on every given reward, the mean of
+        their K fold fits (no extra fit, but each saw only (K-1)/K of the labels), or the mean
+        of both. Measured at 1 % labels (15 tasks x 3 masks): refit 0.90x the bag's MSE
+        (median; 0.53x on coffee-button), at 10 % 0.98x (``bench/results/default_accuracy.md``).
     max_transitions : int or None, default 50000
         Above this many transitions only the first member is fitted (with its own held-out
         estimate), with a warning; None never degrades.
@@ -200,7 +204,7 @@ class StackedRewards(Estimator):
         n_folds: int = 3,
         graph_residuals: bool = True,
         train_subfolds: int = 3,
-        final: str = "bag",
+        final: str = "refit",
         max_transitions: int | None = MAX_TRANSITIONS,
         member_params: dict[str, dict[str, Any]] | None = None,
         next_observations: bool | None = None,

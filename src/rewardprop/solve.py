@@ -201,12 +201,12 @@ def amg_preconditioner(A: sp.csr_matrix) -> spla.LinearOperator:
 
     # pyamg's spectral-radius estimate starts from numpy's global random state: seeded here
     # (and the caller's state restored) so that a seeded run reproduces bit for bit
-    state = np.random.get_state()
+    state = np.random.get_state()  # noqa: NPY002
     try:
-        np.random.seed(0)
+        np.random.seed(0)  # noqa: NPY002
         ml = pyamg.smoothed_aggregation_solver(A, symmetry="nonsymmetric")
     finally:
-        np.random.set_state(state)
+        np.random.set_state(state)  # noqa: NPY002
     return ml.aspreconditioner(cycle="V")
 
 

@@ -196,3 +196,13 @@ def test_write_card(tmp_path: Path) -> None:
     ]
     assert sum(c["episodes"] for c in card["by_component"]) == 2
     assert card["factor_preset"] == "metaworld"
+
+
+def test_quadruped_steps_on_numpy_2_4(tmp_path: Path) -> None:
+    """dm_control's quadruped calls np.in1d (removed in numpy 2.4): the env factory supplies
+    it, so a quadruped dataset can be made."""
+    task = "dmc/quadruped-run"
+    _fake_checkpoints(tmp_path, task, 1)
+    data = make_dataset(task, 1, seed=0, max_steps=5, checkpoint_dir=tmp_path)
+    assert len(data) == 5 and data.observations.shape[1] == 78
+    assert np.all(np.isfinite(data.rewards))

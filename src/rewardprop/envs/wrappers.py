@@ -213,6 +213,10 @@ class DMCEnv(SimEnv):
                 from dm_control import suite
         except ImportError as exc:  # pragma: no cover - depends on the install
             raise _missing_extra("dm_control", exc) from exc
+        if not hasattr(np, "in1d"):
+            # dm_control 1.0.28's quadruped still calls np.in1d, which numpy 2.4 removed;
+            # np.isin is its documented replacement (the same values for its 1-D use)
+            setattr(np, "in1d", np.isin)  # noqa: B010
         self.task_id = spec.task_id
         self.domain = spec.domain
         self.task = spec.task
