@@ -34,9 +34,13 @@ DIRECT_LIMIT = 20_000
 #: "auto" first tries this many plain GMRES iterations (enough on well-conditioned graphs:
 #: cheetah 10k in 0.4 s); when they do not reach the tolerance, GMRES preconditioned by
 #: algebraic multigrid comes next (humanoid 10k: plain GMRES 595 iterations, with the
-#: multigrid 88 and 2.2 s with its set-up, the sparse LU 78 s: a k-NN graph in many
+#: multigrid 41 and 3 s with its set-up, the sparse LU 78 s: a k-NN graph in many
 #: dimensions fills the factors), and the factorisation only after that, below DIRECT_LIMIT
 QUICK_GMRES_ITER = 300
+#: below DIRECT_LIMIT the multigrid gets this many iterations before the factorisation: on
+#: graphs of near one-hot rows (hammer 10k: half the rows put over 0.99 on one neighbour) it
+#: does not help (1,000 iterations to 1e-6) while the LU is cheap there (0.2 s, little fill)
+QUICK_AMG_ITER = 150
 GMRES_RESTART = 50
 
 
@@ -312,7 +316,7 @@ def harmonic_solve(
     elif device.startswith("cuda"):
         order = ["torch_gmres"]
     else:
-        order = ["quick_gmres", "amg_gmres"] + (["direct"] if m <= DIRECT_LIMIT else [])
+        order = ["quick_gmres"] + (["quick_amg", "direct"] if m <= DIRECT_LIMIT else ["amg_gmres"])
     for fallback_solver in ("amg_gmres", "gmres", "direct", "bicgstab"):
         if fallback_solver not in order:
             order.append(fallback_solver)
@@ -331,8 +335,9 @@ def harmonic_solve(
             it = 1
         elif name == "quick_gmres":
             x, it = _krylov("gmres", A, b, x_start, tol, QUICK_GMRES_ITER)
-        elif name == "amg_gmres":
-            x, it = _krylov("gmres", A, b, x_start, tol, maxiter, M=amg_preconditioner(A))
+        elif name in ("amg_gmres", "quick_amg"):
+            limit = QUICK_AMG_ITER if name == "quick_amg" else maxiter
+            x, it = _krylov("gmres", A, b, x_start, tol, limit, M=amg_preconditioner(A))
         elif name == "fixed_point":
             x, it = _fixed_point(W_ff, b, x_start, tol, maxiter)
         elif name == "torch_gmres":
@@ -340,11 +345,11 @@ def harmonic_solve(
         else:
             x, it = _krylov(name, A, b, x_start, tol, maxiter)
         res = float(np.linalg.norm(b - A @ x) / bnorm) if np.all(np.isfinite(x)) else np.inf
-        if name == "quick_gmres":
+        if name in ("quick_gmres", "quick_amg"):
             if res <= tol:
-                best = (res, x, "gmres", it)
+                best = (res, x, "gmres" if name == "quick_gmres" else "amg_gmres", it)
                 break
-            # expected on ill-conditioned graphs: the multigrid comes next, from here
+            # expected on ill-conditioned graphs: the next solver starts from here
             x_start = x if np.all(np.isfinite(x)) else x_start
             continue
         if best is None or res < best[0]:
