@@ -121,7 +121,12 @@ def test_held_out_folds_never_score_labels_used_to_fit_or_weight(
     assert len(folds) == 3
     np.testing.assert_array_equal(np.sort(np.concatenate(folds)), lab_idx)  # a partition
     members = est.diagnostics_["members"]
-    assert len(fits) == 3 * len(members)
+    # the K fold fits of every member, then the final refits on every label of the members
+    # the answer uses (after the nested estimate was scored; they fill the missing rewards)
+    refits = fits[3 * len(members) :]
+    assert len(refits) <= len(members) - 1  # TRAIN is re-solved, not refitted
+    for _, seen in refits:
+        np.testing.assert_array_equal(seen, t.labelled_mask)
     for k, fold in enumerate(folds):
         # fold k's out-of-fold predictions: the k-th fit of every member
         for name, seen in fits[k * len(members) : (k + 1) * len(members)]:

@@ -330,3 +330,34 @@ def test_the_multigrid_solve_reproduces_bit_for_bit() -> None:
     np.random.seed(1)  # noqa: NPY002
     harmonic_solve(W, lab, rewards, solver="amg_gmres", tol=1e-4)
     assert np.random.random() == after  # noqa: NPY002
+
+
+def test_a_graph_remembers_the_solver_that_reached_the_tolerance() -> None:
+    """The held-out folds and the stack's extra solves of one graph skip the quick attempts
+    that failed on it before, and reach the same answer."""
+    from rewardprop import solve
+
+    n = 3_000
+    i = np.arange(1, n - 1)
+    W = sp.csr_matrix(
+        (
+            np.r_[np.full(2 * i.size, 0.5), 1.0, 1.0],
+            (np.r_[i, i, 0, n - 1], np.r_[i - 1, i + 1, 1, n - 2]),
+        ),
+        shape=(n, n),
+    )
+    lab = np.zeros(n, dtype=bool)
+    lab[[0, n - 1]] = True
+    rewards = np.r_[np.zeros(n - 1), 1.0]
+    assert solve._solved_by(W) is None
+    first = harmonic_solve(W, lab, rewards, tol=1e-10)
+    assert solve._solved_by(W) == first.solver == "amg_gmres"
+    again = harmonic_solve(W, lab, rewards, tol=1e-10)
+    assert again.solver == "amg_gmres"
+    np.testing.assert_allclose(again.values, first.values, atol=1e-8)
+    key = id(W)
+    del W
+    import gc
+
+    gc.collect()
+    assert key not in solve._SOLVED_BY

@@ -10,6 +10,7 @@ counted, and then held fixed like labels while the rest is solved.
 from __future__ import annotations
 
 import warnings
+import weakref
 from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any, Literal
@@ -55,6 +56,27 @@ class SolveResult:
     n_unreachable: int
     n_unreachable_components: int
     max_bound_violation: float
+
+
+#: the solver that last reached the tolerance on each graph W (``auto`` only): the held-out
+#: folds and the stack's extra solves of one graph have the same conditioning, so they go
+#: straight to it instead of failing the quick attempts again (hammer 10k: 0.7 s to 0.2 s)
+_SOLVED_BY: dict[int, str] = {}
+
+
+def _solved_by(W: Any) -> str | None:
+    return _SOLVED_BY.get(id(W))
+
+
+def _remember(W: Any, name: str) -> None:
+    # by id (sparse matrices are unhashable), forgotten when W is collected
+    key = id(W)
+    if key not in _SOLVED_BY:
+        try:
+            weakref.finalize(W, _SOLVED_BY.pop, key, None)
+        except TypeError:  # no weak references: nothing remembered
+            return
+    _SOLVED_BY[key] = name
 
 
 def reaching_nodes(W: sp.csr_matrix, targets: BoolArray, min_weight: float = EDGE_EPS) -> BoolArray:
@@ -315,6 +337,10 @@ def harmonic_solve(
         order = [solver]
     elif device.startswith("cuda"):
         order = ["torch_gmres"]
+    elif _solved_by(W) == "direct" and m <= DIRECT_LIMIT:
+        order = ["direct"]
+    elif _solved_by(W) == "amg_gmres":
+        order = ["amg_gmres"]
     else:
         order = ["quick_gmres"] + (["quick_amg", "direct"] if m <= DIRECT_LIMIT else ["amg_gmres"])
     for fallback_solver in ("amg_gmres", "gmres", "direct", "bicgstab"):
@@ -364,6 +390,8 @@ def harmonic_solve(
         )
     assert best is not None
     res, x, name, it = best
+    if solver == "auto" and res <= 100 * tol:
+        _remember(W, name)
     if not np.isfinite(res) or res > 1e-3:
         raise RuntimeError(
             f"no solver reached a usable residual (best {res:.2e} with {name}); "
