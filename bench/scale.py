@@ -1,15 +1,18 @@
 """Cost of `rewardprop infer` against Z: wall time per stage and peak RSS, sparse default and
-dense exact mode, on real Meta-World data (drawer-open-v3, 39 + 4 columns, 10 % labels).
+dense exact mode, on real data from ``make-dataset``: Meta-World drawer-open-v3 (39 + 4
+columns, 26 of them constant: the easy case) and, with ``--task``, data whose columns all
+vary (``dmc/humanoid-run``: 67 + 21 columns), 10 % labels.
 
-Each (Z, mode) runs in its own process so that peak RSS is its own. Results go to
+Each (task, Z, mode) runs in its own process so that peak RSS is its own. Results go to
 bench/results/scale.{csv,md} and scale.png (built by bench/scale_report.py; ``--report-only``
 rebuilds them from the CSV).
 
     .venv/bin/python bench/scale.py [--sizes 10000 20000 40000 100000 1000000]
                                     [--exact-max 20000] [--threads 1]
+    .venv/bin/python bench/scale.py --task dmc/humanoid-run --sizes 10000 100000 --exact-max 0
 
-The data pool (2,000 episodes = 1M transitions) is generated once into bench/data/ (not
-committed); smaller Z are prefixes of it.
+Each task's data pool (enough episodes for the largest size asked) is generated once into
+bench/data/ (not committed); smaller Z are prefixes of it.
 """
 
 from __future__ import annotations
@@ -33,25 +36,57 @@ TASK = "metaworld/drawer-open-v3"
 POOL_EPISODES = 2000
 
 
-def pool_path() -> Path:
-    return HERE / "data" / f"scale_pool_{POOL_EPISODES}ep.npz"
+def pool_episodes(task: str, size: int) -> int:
+    """Episodes of a task's pool: drawer-open's committed 2,000 (1M transitions), else enough
+    for ``size`` transitions."""
+    from rewardprop.envs import parse_task_id
+
+    if task == TASK:
+        return POOL_EPISODES
+    steps = 500 if parse_task_id(task).suite == "metaworld" else 1000
+    return -(-size // steps)
 
 
-def make_pool() -> Path:
+def pool_path(task: str = TASK, episodes: int = POOL_EPISODES) -> Path:
+    if task == TASK:  # the name of the committed rows' pool
+        return HERE / "data" / f"scale_pool_{POOL_EPISODES}ep.npz"
+    return HERE / "data" / f"scale_pool_{task.replace('/', '_')}_{episodes}ep.npz"
+
+
+def find_pool(task: str, size: int) -> Path:
+    """The smallest existing pool of ``task`` with at least ``size`` transitions, else the
+    path of a new one."""
+    from rewardprop.envs import parse_task_id
+
+    if task == TASK:
+        return pool_path()
+    steps = 500 if parse_task_id(task).suite == "metaworld" else 1000
+    found = sorted(
+        (int(p.stem.rsplit("_", 1)[1].removesuffix("ep")), p)
+        for p in (HERE / "data").glob(f"scale_pool_{task.replace('/', '_')}_*ep.npz")
+    )
+    for episodes, path in found:
+        if episodes * steps >= size:
+            return path
+    return pool_path(task, pool_episodes(task, size))
+
+
+def make_pool(task: str = TASK, size: int = 1_000_000) -> Path:
     from rewardprop.data.io import write_dataset
     from rewardprop.envs import make_dataset
 
-    path = pool_path()
+    path = find_pool(task, size)
     if not path.exists():
         path.parent.mkdir(exist_ok=True)
         t0 = time.perf_counter()
-        data = make_dataset(TASK, POOL_EPISODES, seed=0)
+        episodes = int(path.stem.rsplit("_", 1)[1].removesuffix("ep"))
+        data = make_dataset(task, episodes, seed=0)
         write_dataset(data, path)
         print(f"pool: {len(data):,} transitions in {time.perf_counter() - t0:.0f} s", flush=True)
     return path
 
 
-def run_one(z: int, mode: str, threads: int, work: Path) -> dict[str, Any]:
+def run_one(task: str, z: int, mode: str, threads: int, work: Path) -> dict[str, Any]:
     """In a fresh process: slice, mask, write, then time `infer` stage by stage."""
     from rewardprop.data.io import read_dataset, write_dataset
     from rewardprop.data.mask import mask_rewards, score_rewards
@@ -60,12 +95,13 @@ def run_one(z: int, mode: str, threads: int, work: Path) -> dict[str, Any]:
     from rewardprop.threads import set_threads
 
     set_threads(threads)
-    src = work / f"in_{z}.npz"
-    truth_path = work / f"truth_{z}.npz"
+    tag = "" if task == TASK else task.replace("/", "_") + "_"
+    src = work / f"in_{tag}{z}.npz"
+    truth_path = work / f"truth_{tag}{z}.npz"
     if not src.exists():
         from dataclasses import replace
 
-        pool = read_dataset(pool_path())
+        pool = read_dataset(find_pool(task, z))
         cut: dict[str, Any] = {
             k: np.asarray(getattr(pool, k))[:z]
             for k in (
@@ -93,7 +129,7 @@ def run_one(z: int, mode: str, threads: int, work: Path) -> dict[str, Any]:
         # scored below, after the write: the truth is not held in memory during the fit
         model = fit_scored(data, None, "train", 0, params).model
     t0 = time.perf_counter()
-    write_dataset(model.transform(data), work / f"out_{z}_{mode}.npz")
+    write_dataset(model.transform(data), work / f"out_{tag}{z}_{mode}.npz")
     write_s = time.perf_counter() - t0
     with np.load(truth_path) as f:
         truth = {k: f[k] for k in f.files}
@@ -102,8 +138,11 @@ def run_one(z: int, mode: str, threads: int, work: Path) -> dict[str, Any]:
     d = model.diagnostics_
     search_fit = float(d.get("fit_search_seconds", 0.0))
     row = {
+        "task": task,
         "Z": z,
         "mode": mode,
+        "columns": data.obs_dim + data.act_dim,
+        "varying_columns": model.layout_.n_features,
         "load_s": load_s,
         "standardise_s": st.get("standardise", 0.0),
         "fit_search_s": search_fit,
@@ -136,6 +175,7 @@ def main() -> None:
         "--sizes", type=int, nargs="+", default=[10_000, 20_000, 40_000, 100_000, 1_000_000]
     )
     ap.add_argument("--exact-max", type=int, default=20_000)
+    ap.add_argument("--task", default=TASK, help="a make-dataset task id")
     ap.add_argument("--threads", type=int, default=1)
     ap.add_argument("--one", nargs=2, metavar=("Z", "MODE"), help=argparse.SUPPRESS)
     ap.add_argument("--report-only", action="store_true", help="rewrite md/png from the CSV")
@@ -147,20 +187,32 @@ def main() -> None:
     work = HERE / "data" / "scale_work"
     work.mkdir(parents=True, exist_ok=True)
     if args.one:
-        row = run_one(int(args.one[0]), args.one[1], args.threads, work)
+        row = run_one(args.task, int(args.one[0]), args.one[1], args.threads, work)
         print("RESULT " + json.dumps(row), flush=True)
         return
-    make_pool()
+    make_pool(args.task, max(args.sizes))
     out = HERE / "results"
-    # rows of sizes not asked for this time are kept, so sizes can be (re)run one by one
+    # rows of other tasks and sizes are kept, so sizes can be (re)run one by one
     table = results_table(out / "scale.csv")
-    rows = [r for r in table.read() if r["Z"] not in args.sizes]
+    rows = [
+        r for r in table.read() if (r["task"], r["Z"]) not in {(args.task, z) for z in args.sizes}
+    ]
     for z in args.sizes:
         for mode in ("default", "exact"):
             if mode == "exact" and z > args.exact_max:
                 continue
             proc = subprocess.run(
-                [sys.executable, __file__, "--one", str(z), mode, "--threads", str(args.threads)],
+                [
+                    sys.executable,
+                    __file__,
+                    "--one",
+                    str(z),
+                    mode,
+                    "--threads",
+                    str(args.threads),
+                    "--task",
+                    args.task,
+                ],
                 capture_output=True,
                 text=True,
                 check=False,
@@ -174,15 +226,18 @@ def main() -> None:
                 {k: (round(v, 3) if isinstance(v, float) else v) for k, v in rows[-1].items()},
                 flush=True,
             )
-    rows.sort(key=lambda r: (r["Z"], r["mode"]))
+    rows.sort(key=lambda r: (r["task"] != TASK, r["task"], r["Z"], r["mode"]))
     table.rewrite(rows)  # a re-measured size replaces its old rows, so the file is rewritten
     write_report(rows, args, out)
 
 
 #: the columns of scale.csv, in the order :func:`run_one` makes them
 COLUMNS = (
+    "task",
     "Z",
     "mode",
+    "columns",
+    "varying_columns",
     "load_s",
     "standardise_s",
     "fit_search_s",
@@ -205,11 +260,30 @@ COLUMNS = (
 
 
 def results_table(path: Path) -> CsvTable:
-    """scale.csv: text for the names, integers for Z and n_iter, floats (or None) else."""
-    text = ("mode", "backend", "solver")
+    """scale.csv: text for the names, integers for Z and n_iter, floats (or None) else; rows
+    from before the task column are drawer-open's (43 columns, 17 varying)."""
+    text = ("task", "mode", "backend", "solver")
     types: dict[str, Any] = {c: optional_float for c in COLUMNS if c not in text}
-    types.update(Z=int, n_iter=int)
-    return CsvTable(path, COLUMNS, types=types)
+    types.update(Z=int, n_iter=int, columns=_int_or(43), varying_columns=_int_or(17))
+    return _Table(path, COLUMNS, types=types)
+
+
+def _int_or(default: int) -> Any:
+    return lambda text: int(text) if text not in ("", "None") else default
+
+
+class _Table(CsvTable):
+    """The rows of an older scale.csv without the task column read as drawer-open's."""
+
+    def read(self) -> list[dict[str, Any]]:
+        rows = super().read()
+        for r in rows:
+            if not r.get("task"):
+                r["task"] = TASK
+            for col in ("columns", "varying_columns"):
+                if isinstance(r.get(col), str) or r.get(col) is None:
+                    r[col] = self.types[col](r.get(col) or "")
+        return rows
 
 
 if __name__ == "__main__":

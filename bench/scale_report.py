@@ -13,7 +13,10 @@ from typing import Any
 import numpy as np
 
 from common import machine_facts, markdown_table
-from scale import COLUMNS
+from scale import COLUMNS, TASK
+
+#: the hard-data targets (issue 13): columns that all vary
+HARD_TARGETS = {100_000: (15.0, 1.5), 1_000_000: (120.0, 3.0)}
 
 #: the paper's Discussion tables (dense graph on an RTX 3090), for comparison
 PAPER = [
@@ -22,9 +25,13 @@ PAPER = [
 ]
 
 
-def exponent(rows: list[dict[str, Any]], key: str) -> float:
-    """The slope of log(key) against log(Z) over the default rows (NaN below two points)."""
-    pts = [(r["Z"], r[key]) for r in rows if r["mode"] == "default" and r[key] > 0]
+def exponent(rows: list[dict[str, Any]], key: str, task: str = TASK) -> float:
+    """The slope of log(key) against log(Z) over a task's default rows (NaN below two)."""
+    pts = [
+        (r["Z"], r[key])
+        for r in rows
+        if r["mode"] == "default" and r[key] > 0 and r["task"] == task
+    ]
     if len(pts) < 2:
         return float("nan")
     x, y = np.log([p[0] for p in pts]), np.log([p[1] for p in pts])
@@ -39,13 +46,15 @@ def plot(rows: list[dict[str, Any]], out: Path) -> None:
     import matplotlib.pyplot as plt
 
     fig, axes = plt.subplots(1, 2, figsize=(10, 4))
-    for mode, marker in (("default", "o-"), ("exact", "s--")):
-        sel = [r for r in rows if r["mode"] == mode]
-        if not sel:
-            continue
-        zs = [r["Z"] for r in sel]
-        axes[0].loglog(zs, [r["total_s"] for r in sel], marker, label=f"rewardprop {mode}")
-        axes[1].loglog(zs, [r["peak_rss_gib"] for r in sel], marker, label=f"rewardprop {mode}")
+    for task in tasks(rows):
+        for mode, marker in (("default", "o-"), ("exact", "s--")):
+            sel = [r for r in rows if r["mode"] == mode and r["task"] == task]
+            if not sel:
+                continue
+            zs = [r["Z"] for r in sel]
+            label = f"{task.split('/')[1]} {mode} ({sel[0]['varying_columns']} varying cols)"
+            axes[0].loglog(zs, [r["total_s"] for r in sel], marker, label=label)
+            axes[1].loglog(zs, [r["peak_rss_gib"] for r in sel], marker, label=label)
     pz = [p["Z"] for p in PAPER]
     axes[0].loglog(
         pz,
@@ -61,6 +70,11 @@ def plot(rows: list[dict[str, Any]], out: Path) -> None:
         ax.legend(fontsize=8)
     fig.tight_layout()
     fig.savefig(out / "scale.png", dpi=110)
+
+
+def tasks(rows: list[dict[str, Any]]) -> list[str]:
+    """drawer-open first, then the others in name order."""
+    return sorted({r["task"] for r in rows}, key=lambda t: (t != TASK, t))
 
 
 def write_report(rows: list[dict[str, Any]], args: argparse.Namespace, out: Path) -> None:
@@ -80,15 +94,21 @@ def write_report(rows: list[dict[str, Any]], args: argparse.Namespace, out: Path
             f"{args.threads}` (rows of other sizes are kept from earlier runs)."
         ),
         "",
-        f"Machine: {machine_facts(args.threads)}. Data: Meta-World drawer-open-v3 "
-        "(scripted-expert mixture), 39 + 4 columns, 10 % labels; one process per row.",
+        f"Machine: {machine_facts(args.threads)}. Data from `make-dataset`, 10 % labels, one "
+        "process per row: Meta-World drawer-open-v3 (scripted-expert mixture, 39 + 4 columns "
+        "of which 17 vary: the easy case) and data whose columns all vary (`columns`: the "
+        "dataset's, `varying_columns`: those the graph uses).",
         "",
         "`fit_s` includes `fit_search_s` (the training graph's k-NN searches); `graph_s` "
         "includes `graph_search_s`; `total_s` = load + standardise + fit + graph + validate + "
         "solve + write.",
         "",
-        f"Fitted exponent of total time against Z (default): {exponent(rows, 'total_s'):.2f}; "
-        f"of peak memory: {exponent(rows, 'peak_rss_gib'):.2f}.",
+        *[
+            f"Fitted exponent of total time against Z ({t}, default): "
+            f"{exponent(rows, 'total_s', t):.2f}; of peak memory: "
+            f"{exponent(rows, 'peak_rss_gib', t):.2f}.  "
+            for t in tasks(rows)
+        ],
         "",
         *markdown_table(rows, cols),
     ]
@@ -111,8 +131,18 @@ def write_report(rows: list[dict[str, Any]], args: argparse.Namespace, out: Path
 
 def targets(rows: list[dict[str, Any]]) -> list[str]:
     """The issue's targets, checked against the rows, and the 10M projection."""
-    by = {(r["Z"], r["mode"]): r for r in rows}
     out = ["## Targets"]
+    for r in rows:
+        if r["task"] != TASK and r["mode"] == "default" and r["Z"] in HARD_TARGETS:
+            sec, gib = HARD_TARGETS[r["Z"]]
+            ok = r["total_s"] <= sec and r["peak_rss_gib"] <= gib
+            out.append(
+                f"- {r['task']} ({r['varying_columns']} varying columns), {r['Z']:,}: "
+                f"{r['total_s']:.1f} s and {r['peak_rss_gib']:.2f} GiB (target {sec:g} s, "
+                f"{gib:g} GiB): " + ("met" if ok else "not met") + f"; solver {r['solver']}, "
+                f"{r['n_iter']} iterations, residual {r['residual']:.1e}."
+            )
+    by = {(r["Z"], r["mode"]): r for r in rows if r["task"] == TASK}
     big = by.get((1_000_000, "default"))
     if big:
         ok = big["total_s"] <= 120 and big["peak_rss_gib"] <= 3
