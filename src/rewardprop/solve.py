@@ -42,6 +42,10 @@ QUICK_GMRES_ITER = 300
 #: graphs of near one-hot rows (hammer 10k: half the rows put over 0.99 on one neighbour) it
 #: does not help (1,000 iterations to 1e-6) while the LU is cheap there (0.2 s, little fill)
 QUICK_AMG_ITER = 150
+#: up to this many unknowns "auto" factorises first: exact and cheap at any fill, where an
+#: iterative answer to a relative residual of 1e-8 can be off by far more on the
+#: near-disconnected small graphs of a few labels (condition numbers of 1e9)
+SMALL_DIRECT = 2_000
 GMRES_RESTART = 50
 
 
@@ -337,7 +341,7 @@ def harmonic_solve(
         order = [solver]
     elif device.startswith("cuda"):
         order = ["torch_gmres"]
-    elif _solved_by(W) == "direct" and m <= DIRECT_LIMIT:
+    elif m <= SMALL_DIRECT or (_solved_by(W) == "direct" and m <= DIRECT_LIMIT):
         order = ["direct"]
     elif _solved_by(W) == "amg_gmres":
         order = ["amg_gmres"]
