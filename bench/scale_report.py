@@ -208,6 +208,16 @@ HISTORY = [
     "LU filled in on 10k dm_control graphs: 54 s on humanoid-run); the rows up to 100k were "
     "measured with that solver choice.",
     "",
+    "## Data whose columns all vary",
+    "",
+    "`.venv/bin/python bench/scale.py --task dmc/humanoid-run --sizes 10000 100000 "
+    "--exact-max 0` (session 4), measured while the accuracy study ran on both cores (about 2x "
+    "a quiet machine). The solve there is GMRES with the multigrid preconditioner (pyamg); at "
+    "10k the LU had taken 78 s. Tried and not kept on the 100k points: PCA to 48 components "
+    "before HNSW with an exact re-rank (61 s, recall 0.935, against HNSW's 67 s, 0.937: the "
+    "theta-scaled energy is spread, 32 components hold 76 % of it); the fit's leave-one-out "
+    "queries capped at 4,096 (fit 67 s to 33 s, MSE 4.9e-6 to 6.5e-6).",
+    "",
     "HNSW settings on the same 1M points (`bench/results/neighbour_search.md`): M 16, "
     "efConstruction 40, efSearch 49 builds and searches in 39 s at recall 0.990; M 12 / 32 / 40 "
     "in 33 s at 0.980; M 8 in 31 s at 0.970. The default stays at M 16: 6 s is not worth a "
