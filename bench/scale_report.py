@@ -212,8 +212,9 @@ HISTORY = [
     "",
     "`.venv/bin/python bench/scale.py --task dmc/humanoid-run --sizes 10000 100000 "
     "--exact-max 0` (session 4), measured while the accuracy study ran on both cores (about 2x "
-    "a quiet machine). The solve there is GMRES with the multigrid preconditioner (pyamg); at "
-    "10k the LU had taken 78 s. Tried and not kept on the 100k points: PCA to 48 components "
+    "a quiet machine). At 10k the solve is GMRES with the multigrid preconditioner (pyamg; "
+    "the LU had taken 78 s), at 100k plain GMRES converges (80 iterations). Tried and not "
+    "kept on the 100k points: PCA to 48 components "
     "before HNSW with an exact re-rank (61 s, recall 0.935, against HNSW's 67 s, 0.937: the "
     "theta-scaled energy is spread, 32 components hold 76 % of it); the fit's leave-one-out "
     "queries capped at 4,096 (fit 67 s to 33 s, MSE 4.9e-6 to 6.5e-6).",
