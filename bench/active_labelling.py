@@ -157,7 +157,17 @@ def report(table: CsvTable, results: Path) -> None:
             + ", ".join(f"{s} {n}" for s, n in sorted(wins.items()))
             + f" (of {len(table_rows)}).",
         ]
-    lines += ["", f"Machine: {machine_facts()}."]
+    seeds = sorted({int(r["seed"]) for r in rows})
+    strategies = sorted({str(r["strategy"]) for r in rows})
+    lines += [
+        "",
+        f"Rows: {len(cur)} tasks, strategies {', '.join(strategies)}, seeds "
+        f"{', '.join(map(str, seeds))} (the full study: the 15 tasks, every strategy, seeds "
+        "0-2; `--tasks`, `--strategies` and `--seeds` make a part of it, and a rerun adds the "
+        "missing jobs).",
+        "",
+        f"Machine: {machine_facts()}.",
+    ]
     (results / "active_labelling.md").write_text("\n".join(lines) + "\n")
     plot(cur, results / "active_labelling.png")
 
