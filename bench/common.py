@@ -66,6 +66,14 @@ def add_study_options(
 STUDY_TRANSITIONS = 20_000
 
 
+def episode_steps(task: str) -> int:
+    """Steps per episode of ``make_dataset``'s behaviour on a task (Meta-World 500,
+    dm_control 1000), without making the environment."""
+    from rewardprop.envs import parse_task_id
+
+    return 500 if parse_task_id(task).suite == "metaworld" else 1000
+
+
 def study_dataset(
     task: str, transitions: int = STUDY_TRANSITIONS, seed: int = 0, folder: Path = DATA
 ) -> Transitions:
@@ -75,10 +83,9 @@ def study_dataset(
     Shared by the accuracy and policy studies so both see the same transitions.
     """
     from rewardprop.data.io import read_dataset, write_dataset
-    from rewardprop.envs import make_dataset, parse_task_id
+    from rewardprop.envs import make_dataset
 
-    steps = 500 if parse_task_id(task).suite == "metaworld" else 1000
-    episodes = max(1, transitions // steps)
+    episodes = max(1, transitions // episode_steps(task))
     path = folder / f"study_{task.replace('/', '_')}_{episodes}ep_seed{seed}.npz"
     if not path.exists():
         folder.mkdir(parents=True, exist_ok=True)

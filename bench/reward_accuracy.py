@@ -360,7 +360,7 @@ def run(todo: list[Job], transitions: int, workers: int) -> None:
         (OPTIONS_TABLE if job["option"] else MAIN_TABLE).append(row)
         if diag is not None:
             (DIAG_TABLE if job["method"] == "train" else DEFAULT_TABLE).append(diag)
-        if interval_row is not None and interval_row_key(interval_row) not in finished:
+        if interval_row is not None and intervals.key(interval_row) not in finished:
             intervals.append(interval_row)
         count += 1
         el = time.perf_counter() - t0
@@ -374,12 +374,6 @@ def run(todo: list[Job], transitions: int, workers: int) -> None:
 
     work = functools.partial(run_job, transitions=transitions)
     run_jobs(todo, work, done, workers, initializer=_init_worker)
-
-
-def interval_row_key(row: dict[str, Any]) -> Any:
-    import uncertainty
-
-    return uncertainty.key(row)
 
 
 def main() -> None:

@@ -29,6 +29,7 @@ from typing import Any
 
 import numpy as np
 
+from common import episode_steps
 from runner import CsvTable, optional_float
 
 HERE = Path(__file__).parent
@@ -39,12 +40,9 @@ POOL_EPISODES = 2000
 def pool_episodes(task: str, size: int) -> int:
     """Episodes of a task's pool: drawer-open's committed 2,000 (1M transitions), else enough
     for ``size`` transitions."""
-    from rewardprop.envs import parse_task_id
-
     if task == TASK:
         return POOL_EPISODES
-    steps = 500 if parse_task_id(task).suite == "metaworld" else 1000
-    return -(-size // steps)
+    return -(-size // episode_steps(task))
 
 
 def pool_path(task: str = TASK, episodes: int = POOL_EPISODES) -> Path:
@@ -56,11 +54,9 @@ def pool_path(task: str = TASK, episodes: int = POOL_EPISODES) -> Path:
 def find_pool(task: str, size: int) -> Path:
     """The smallest existing pool of ``task`` with at least ``size`` transitions, else the
     path of a new one."""
-    from rewardprop.envs import parse_task_id
-
     if task == TASK:
         return pool_path()
-    steps = 500 if parse_task_id(task).suite == "metaworld" else 1000
+    steps = episode_steps(task)
     found = sorted(
         (int(p.stem.rsplit("_", 1)[1].removesuffix("ep")), p)
         for p in (HERE / "data").glob(f"scale_pool_{task.replace('/', '_')}_*ep.npz")

@@ -286,11 +286,9 @@ def test_scale_search_picks_a_grid_scale_and_reports_the_weights_it_used() -> No
     np.testing.assert_array_equal(model.transduction_[lab], t.rewards[lab])
 
 
-def test_an_ill_conditioned_graph_gets_the_multigrid_not_the_factorisation() -> None:
-    """A random walk on a 3,000-node path labelled at both ends: the harmonic solution is the
-    straight line between them, plain GMRES needs thousands of iterations (the condition
-    number grows as n^2), and the multigrid-preconditioned GMRES reaches the tolerance."""
-    n = 3_000
+def _walk_on_a_path(n: int = 3_000) -> tuple[sp.csr_matrix, np.ndarray, np.ndarray]:
+    """A random walk on an n-node path labelled 0 and 1 at its two ends: the harmonic
+    solution is the straight line between them, and the condition number grows as n^2."""
     i = np.arange(1, n - 1)
     rows = np.r_[i, i, 0, n - 1]
     cols = np.r_[i - 1, i + 1, 1, n - 2]
@@ -298,8 +296,16 @@ def test_an_ill_conditioned_graph_gets_the_multigrid_not_the_factorisation() -> 
     W = sp.csr_matrix((vals, (rows, cols)), shape=(n, n))
     lab = np.zeros(n, dtype=bool)
     lab[[0, n - 1]] = True
-    rewards = np.zeros(n)
-    rewards[n - 1] = 1.0
+    rewards = np.r_[np.zeros(n - 1), 1.0]
+    return W, lab, rewards
+
+
+def test_an_ill_conditioned_graph_gets_the_multigrid_not_the_factorisation() -> None:
+    """A random walk on a 3,000-node path labelled at both ends: the harmonic solution is the
+    straight line between them, plain GMRES needs thousands of iterations (the condition
+    number grows as n^2), and the multigrid-preconditioned GMRES reaches the tolerance."""
+    n = 3_000
+    W, lab, rewards = _walk_on_a_path(n)
     res = harmonic_solve(W, lab, rewards, tol=1e-10)
     assert res.solver == "amg_gmres"
     assert res.residual <= 1e-10
@@ -307,18 +313,7 @@ def test_an_ill_conditioned_graph_gets_the_multigrid_not_the_factorisation() -> 
 
 
 def test_the_multigrid_solve_reproduces_bit_for_bit() -> None:
-    n = 3_000
-    i = np.arange(1, n - 1)
-    W = sp.csr_matrix(
-        (
-            np.r_[np.full(2 * i.size, 0.5), 1.0, 1.0],
-            (np.r_[i, i, 0, n - 1], np.r_[i - 1, i + 1, 1, n - 2]),
-        ),
-        shape=(n, n),
-    )
-    lab = np.zeros(n, dtype=bool)
-    lab[[0, n - 1]] = True
-    rewards = np.r_[np.zeros(n - 1), 1.0]
+    W, lab, rewards = _walk_on_a_path()
     # pyamg draws from numpy's global random state: whatever state the caller left there,
     # the answer is the same, and the state is left as it was
     np.random.seed(1)  # noqa: NPY002
@@ -337,18 +332,7 @@ def test_a_graph_remembers_the_solver_that_reached_the_tolerance() -> None:
     that failed on it before, and reach the same answer."""
     from rewardprop import solve
 
-    n = 3_000
-    i = np.arange(1, n - 1)
-    W = sp.csr_matrix(
-        (
-            np.r_[np.full(2 * i.size, 0.5), 1.0, 1.0],
-            (np.r_[i, i, 0, n - 1], np.r_[i - 1, i + 1, 1, n - 2]),
-        ),
-        shape=(n, n),
-    )
-    lab = np.zeros(n, dtype=bool)
-    lab[[0, n - 1]] = True
-    rewards = np.r_[np.zeros(n - 1), 1.0]
+    W, lab, rewards = _walk_on_a_path()
     assert solve._solved_by(W) is None
     first = harmonic_solve(W, lab, rewards, tol=1e-10)
     assert solve._solved_by(W) == first.solver == "amg_gmres"

@@ -337,13 +337,14 @@ def harmonic_solve(
     W_ff, b = split_rows(W, free, values)
     A = (sp.identity(m, format="csr") - W_ff).tocsr()
     order: list[str]
+    remembered = _solved_by(W)
     if solver != "auto":
         order = [solver]
     elif device.startswith("cuda"):
         order = ["torch_gmres"]
-    elif m <= SMALL_DIRECT or (_solved_by(W) == "direct" and m <= DIRECT_LIMIT):
+    elif m <= SMALL_DIRECT or (remembered == "direct" and m <= DIRECT_LIMIT):
         order = ["direct"]
-    elif _solved_by(W) == "amg_gmres":
+    elif remembered == "amg_gmres":
         order = ["amg_gmres"]
     else:
         order = ["quick_gmres"] + (["quick_amg", "direct"] if m <= DIRECT_LIMIT else ["amg_gmres"])
