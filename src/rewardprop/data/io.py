@@ -8,6 +8,7 @@ then renamed over it, so a failed write never leaves a half file and the input i
 
 from __future__ import annotations
 
+import contextlib
 import io
 import os
 import warnings
@@ -216,9 +217,59 @@ def _write_npz(arrays: Mapping[str, np.ndarray], path: Path) -> None:
     with zipfile.ZipFile(path, "w", compression=zipfile.ZIP_STORED, allowZip64=True) as zf:
         for key in sorted(arrays):
             info = zipfile.ZipInfo(f"{key}.npy", date_time=(1980, 1, 1, 0, 0, 0))
+            arr = _plain(key, arrays[key])
+            if arr.nbytes >= STREAM_MIN_BYTES and arr.flags.c_contiguous:
+                _stream_member(zf, info, arr)
+                continue
             buf = io.BytesIO()
-            np.lib.format.write_array(buf, _plain(key, arrays[key]), allow_pickle=False)
+            np.lib.format.write_array(buf, arr, allow_pickle=False)
             zf.writestr(info, buf.getvalue())
+
+
+#: members at least this large are written in row blocks instead of through one buffer
+STREAM_MIN_BYTES = 64 << 20
+
+
+class _HeaderOnly:
+    """A sink that keeps what ``np.lib.format.write_array`` writes first (the ``.npy``
+    header, one write) and stops it before the data."""
+
+    header: bytes | None = None
+
+    def write(self, data: bytes) -> int:
+        if self.header is not None:
+            raise _HeaderWrittenError
+        self.header = bytes(data)
+        return len(data)
+
+
+class _HeaderWrittenError(Exception):
+    pass
+
+
+def _stream_member(zf: zipfile.ZipFile, info: zipfile.ZipInfo, arr: np.ndarray) -> None:
+    """One NPZ member written a block of rows at a time: the same bytes as
+    ``writestr(info, <the .npy bytes>)``, without the two whole copies (the buffer and its
+    value) that a 3.7 GB pixel array would need; a memory-mapped source's pages are handed
+    back after each block (:func:`rewardprop.data.pixels.release_rows`)."""
+    from rewardprop.data.pixels import release_rows
+
+    sink = _HeaderOnly()
+    with contextlib.suppress(_HeaderWrittenError):
+        np.lib.format.write_array(sink, arr, allow_pickle=False)
+    header = sink.header or b""
+    # the size decides the zip64 layout, as writestr decides it from the whole value
+    info.file_size = len(header) + arr.nbytes
+    rows = arr.shape[0] if arr.ndim else 1
+    per_row = max(1, arr.nbytes // max(1, rows))
+    step = max(1, STREAM_MIN_BYTES // 4 // per_row)
+    with zf.open(info, mode="w") as dest:
+        dest.write(header)
+        flat = arr.reshape(rows, -1) if arr.ndim else arr.reshape(1, 1)
+        for a in range(0, rows, step):
+            b = min(rows, a + step)
+            dest.write(np.ascontiguousarray(flat[a:b]).tobytes())
+            release_rows(arr, a, b)
 
 
 def _plain(key: str, value: np.ndarray) -> np.ndarray:
