@@ -254,6 +254,14 @@ def infer(
         str | None,
         typer.Option(help="use this array of IN as the state (e.g. pixels, with --factors pixels)"),
     ] = None,
+    pixel_pool: Annotated[
+        int | None,
+        typer.Option(
+            help="with --observations on images: average each channel over POOL x POOL "
+            "squares, read in row blocks (default 4 where it leaves 8 x 8 or more, else 1; "
+            "1 keeps every pixel)"
+        ),
+    ] = None,
     validation: ValidationOpt = 0.2,
     intervals: Annotated[
         bool,
@@ -309,7 +317,12 @@ def infer(
             )
             model = make_method(method, **common, **extra)
             stage(f"fit {method}")
-        fitted = data if observations is None else data.with_observations_from(observations)
+        if observations is None:
+            fitted = data
+        else:
+            from rewardprop.data.pixels import pixel_observations
+
+            fitted = pixel_observations(data, observations, pixel_pool)
         model.fit(fitted)
         iv, intervals_s = None, 0.0
         if intervals:
