@@ -110,6 +110,28 @@ def test_pixel_observations_pool_and_fall_back(tmp_path: Path) -> None:
         build_layout(spec, obs, pooled.actions, None)
     message = str(caught[0].message)
     assert "frame0_r[row 0, col 0], frame0_r[row 0, col 1], frame0_g[row 1, col 1]" in message
+    # one factor per column (the default) is named by pixel too, in column order
+    fields = pooled.observation_fields
+    assert fields is not None and fields[0] == ("frame0_r", 64) and len(fields) == 9
+    columns = parse_factor_spec("columns", pooled.obs_dim, pooled.act_dim, fields)
+    assert columns.names[64 + 9] == "frame0_g[row 1, col 1]"
+    assert columns.names[-2:] == ["action[0]", "action[1]"]
+    obs[:, 575] = 3.0  # the last square of frame2_b, named after the earlier ones
+    with pytest.warns(DegenerateInputWarning) as caught:
+        build_layout(columns, obs, pooled.actions, None)
+    message = str(caught[0].message)
+    assert message.endswith(
+        "frame0_r[row 0, col 0], frame0_r[row 0, col 1], frame0_g[row 1, col 1], "
+        "frame2_b[row 7, col 7]"
+    )
+    # with fields, methodN splits per channel (the preset), as for any Dict observation
+    assert parse_factor_spec("method1", pooled.obs_dim, 2, fields).names[:2] == [
+        "frame0_r",
+        "frame0_g",
+    ]
+    # fields that are not pixel channels keep the plain names
+    plain = parse_factor_spec("columns", 3, 1, (("pos", 2), ("vel", 1)))
+    assert plain.names == ["state[0]", "state[1]", "state[2]", "action[0]"]
 
 
 @pytest.mark.parametrize("shape", [(300, 9, 8, 8), (7,), (4, 3, 2)])

@@ -7,6 +7,8 @@ is a named group of columns of the observation, the action or the next observati
 from __future__ import annotations
 
 import json
+import math
+import re
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -318,6 +320,28 @@ def pixel_blocks(obs_dim: int, n_frames: int = 3) -> dict[str, tuple[int, int]]:
     return {f"frame{c // 3}_{'rgb'[c % 3]}": (c * size, (c + 1) * size) for c in range(channels)}
 
 
+_PIXEL_FIELD = re.compile(r"frame\d+_[rgb]")
+
+
+def _pixel_column_names(spec: FactorSpec, fields: Sequence[tuple[str, int]]) -> FactorSpec:
+    """One factor per column, named by frame, channel, row and column when the observation's
+    fields are the colour channels of stacked square frames (``pixel_observations``), e.g.
+    ``frame2_b[row 3, col 14]``; other specs are returned as they are."""
+    if not all(_PIXEL_FIELD.fullmatch(n) and math.isqrt(w) ** 2 == w for n, w in fields):
+        return spec
+    names: list[str] = []
+    for name, width in fields:
+        side = math.isqrt(width)
+        names += [f"{name}[row {p // side}, col {p % side}]" for p in range(width)]
+    renamed = tuple(
+        Factor(names[f.columns[0]], f.source, f.columns)
+        if f.source == "obs" and f.width == 1 and f.columns[0] < len(names)
+        else f
+        for f in spec.factors
+    )
+    return FactorSpec(renamed)
+
+
 def preset_blocks(
     name: str, obs_dim: int | None = None
 ) -> tuple[dict[str, tuple[int, int]], dict[str, tuple[int, int]] | None]:
@@ -378,6 +402,8 @@ def parse_factor_spec(
             )
         if base == "columns":
             out = FactorSpec.method(method, obs_dim, act_dim)
+            if observation_fields and method in (1, 2):
+                out = _pixel_column_names(out, observation_fields)
         elif base == "fields" or (base == "preset" and observation_fields):
             if not observation_fields:
                 raise InputError(

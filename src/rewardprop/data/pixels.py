@@ -156,14 +156,17 @@ def pixel_observations(t: Transitions, key: str, pool: int | None = None) -> Tra
     if pool is None:
         pool = default_pool(shape)
     _check_pool(pool, shape, key)
-    if pool == 1:
-        return t.with_observations_from(key)
-    feats = pixel_features(arr, pool)
+    c, ph, pw = pooled_shape(shape, pool)
+    # pool 1: a view of the (mapped) array, converted by Transitions like any observation
+    feats = arr.reshape(shape[0], -1) if pool == 1 else pixel_features(arr, pool)
+    # the channels as fields: --factors fields / preset / method1-4 split per channel, and
+    # one factor per column is named by frame, channel, row and column
+    fields = tuple((f"frame{i // 3}_{'rgb'[i % 3]}", ph * pw) for i in range(c))
     return replace(
         t,
         observations=feats,
         next_observations=None,
-        observation_fields=None,
+        observation_fields=fields if c % 3 == 0 else None,
         layouts={},
         metadata={**t.metadata, "task": None},
     )
