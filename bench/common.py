@@ -75,19 +75,26 @@ def episode_steps(task: str) -> int:
 
 
 def study_dataset(
-    task: str, transitions: int = STUDY_TRANSITIONS, seed: int = 0, folder: Path = DATA
+    task: str,
+    transitions: int = STUDY_TRANSITIONS,
+    seed: int = 0,
+    folder: Path = DATA,
+    behaviour: str = "mixture",
 ) -> Transitions:
     """The benchmark dataset of a task, generated once with ``make_dataset`` and cached as NPZ
     in ``folder`` (bench/data/ unless a smoke test asks for another).
 
-    Shared by the accuracy and policy studies so both see the same transitions.
+    Shared by the accuracy and policy studies so both see the same transitions;
+    ``behaviour`` names ``make_dataset``'s behaviour mixture (the policy study uses
+    ``replay``), and any but the default ``mixture`` is part of the file name.
     """
     from rewardprop.data.io import read_dataset, write_dataset
     from rewardprop.envs import make_dataset
 
     episodes = max(1, transitions // episode_steps(task))
-    path = folder / f"study_{task.replace('/', '_')}_{episodes}ep_seed{seed}.npz"
+    kind = "" if behaviour == "mixture" else f"_{behaviour}"
+    path = folder / f"study_{task.replace('/', '_')}{kind}_{episodes}ep_seed{seed}.npz"
     if not path.exists():
         folder.mkdir(parents=True, exist_ok=True)
-        write_dataset(make_dataset(task, episodes, seed=seed), path)
+        write_dataset(make_dataset(task, episodes, seed=seed, behaviour=behaviour), path)
     return read_dataset(path)

@@ -1,11 +1,15 @@
 """Policies trained on each method's rewards: the paper's policy table, on this machine.
 
-For each task (at the paper's appendix label ratio), reward method and seed: hide rewards with
-``mask_rewards(data, ratio, seed)`` (the seed picks the label mask), fill them with the method
-(cached under bench/data/policy_rewards/), train CRR on the result with d3rlpy (BC for ``bc``)
-and evaluate it every ``--eval-every`` steps. The methods:
+The data: ``study_dataset(task, behaviour="replay")`` (``make-dataset --behaviour replay``:
+mostly near-random and medium episodes, a few good ones), where the reward is what tells good
+actions from bad. For each task (at the paper's appendix label ratio), reward method and seed:
+hide rewards with ``mask_rewards(data, ratio, seed)`` (the seed picks the label mask), fill them
+with the method (cached under bench/data/policy_rewards/), train CRR on the result with d3rlpy
+(BC for ``bc``; observations standardised, rewards times the task's fixed scale, see
+``rewardprop.rl.training``) and evaluate it every ``--eval-every`` steps. The methods:
 
-* ``train``, ``tgr``, ``phi_gcn``: rewards from ``make_method(name)``, then CRR.
+* ``train``, the default of ``infer`` (``rewardprop.DEFAULT_METHOD``), ``tgr``, ``phi_gcn``:
+  rewards from ``make_method(name)``, then CRR.
 * ``oracle``: every true reward, then CRR (the upper reference).
 * ``zero``: UDS: unlabelled rewards 0 (``ZeroFill``) and every batch half labelled, half
   unlabelled (``--labelled-fraction 0.5``, see ``rewardprop.rl.sampling``), then CRR.
@@ -16,7 +20,7 @@ config and curve stay in bench/data/policy_runs/. Writes bench/results/policy.md
 bench/results/policy_curves_<task>.png (built by bench/policy_report.py).
 
     .venv/bin/python bench/policy.py --measure          # gradient steps/s, projected wall time
-    .venv/bin/python bench/policy.py                    # the whole study (2 workers)
+    .venv/bin/python bench/policy.py                    # the whole study (1 worker)
     .venv/bin/python bench/policy.py --markdown-only    # tables and plots from the CSV
 
 ``--results`` and ``--data`` move the outputs and the cached datasets, rewards and runs, and
@@ -40,23 +44,33 @@ from typing import Any
 import numpy as np
 
 from common import DATA, STUDY_TRANSITIONS, study_dataset
+from rewardprop import DEFAULT_METHOD
 from runner import CsvTable, run_jobs
 
 RESULTS = Path(__file__).parent / "results"
+#: The study's data: ``make-dataset --behaviour replay`` (mostly near-random and medium
+#: episodes, a few good ones), where CRR on the true rewards clearly beats BC.
+BEHAVIOUR = "replay"
+#: Hidden units of CRR's and BC's networks (measured in bench/policy_budget.py --speed).
+HIDDEN_UNITS: tuple[int, ...] = (128, 128)
 
-#: Tasks and their label ratios (the paper's appendix).
+#: Tasks and their label ratios (the paper's appendix): two Meta-World, two dm_control.
 TASKS: dict[str, float] = {
-    "metaworld/hammer-v3": 0.10,
-    "metaworld/button-press-v3": 0.15,
-    "metaworld/sweep-into-v3": 0.15,
     "metaworld/drawer-open-v3": 0.10,
     "dmc/cartpole-swingup": 0.10,
+    "metaworld/button-press-v3": 0.15,
     "dmc/walker-walk": 0.10,
 }
-METHODS = ("train", "oracle", "zero", "tgr", "phi_gcn", "bc")
-#: Reward methods TRAIN is compared against (the oracle is the reference, not a rival).
+#: The reward methods; the oracle first (it is checked first: if it does not beat BC and
+#: UDS, the study measures its own pipeline, not the rewards).
+METHODS: tuple[str, ...] = tuple(
+    dict.fromkeys(("oracle", "bc", "zero", "train", DEFAULT_METHOD, "tgr", "phi_gcn"))
+)
+#: Reward methods TRAIN and the default are compared against (the oracle is the reference).
 RIVALS = ("zero", "tgr", "phi_gcn", "bc")
-LABELS = {"zero": "zero (UDS)"}
+#: The methods whose standing the verdict states.
+CONTENDERS: tuple[str, ...] = tuple(dict.fromkeys(("train", DEFAULT_METHOD)))
+LABELS = {"zero": "zero (UDS)", DEFAULT_METHOD: f"{DEFAULT_METHOD} (default)"}
 COLUMNS = (
     "task",
     "reward_method",
@@ -70,11 +84,9 @@ COLUMNS = (
 )
 #: Share of each UDS batch drawn from the labelled transitions.
 UDS_LABELLED_FRACTION = 0.5
-#: Default budget, from ``--measure`` on the 2-core machine (CRR 61 gradient steps/s on one
-#: thread, 1.6 s per 500-step Meta-World evaluation episode and 1.7 s per 1000-step dm_control
-#: one): about 40 s per run, so 108 runs on 2 workers take about 36 minutes, plus about 5 for
-#: the reward inference (cached) and the datasets (cached).
-STEPS, EVAL_EVERY, EVAL_EPISODES = 1500, 500, 3
+#: The budget, from the learning curves of bench/policy_budget.py (policy_budget.md): CRR on
+#: the true rewards stops improving by 20,000 steps on both measured tasks.
+STEPS, EVAL_EVERY, EVAL_EPISODES = 20_000, 5_000, 5
 
 
 @dataclass(frozen=True)
@@ -89,6 +101,8 @@ class Job:
     transitions: int = STUDY_TRANSITIONS
     #: the folder of the cached datasets, rewards (policy_rewards/) and runs (policy_runs/)
     data: Path = DATA
+    #: ``auto`` trains on CUDA when torch sees a GPU, else on the CPU
+    device: str = "auto"
 
     @property
     def algo(self) -> str:
@@ -100,12 +114,12 @@ class Job:
 
     @property
     def run_dir(self) -> Path:
-        name = f"{self.method}_seed{self.seed}_steps{self.steps}"
+        name = f"{BEHAVIOUR}_{self.method}_seed{self.seed}_steps{self.steps}"
         return self.data / "policy_runs" / _slug(self.task) / name
 
     def dataset(self) -> Any:
         """The task's study dataset (generated and cached on first use)."""
-        return study_dataset(self.task, self.transitions, folder=self.data)
+        return study_dataset(self.task, self.transitions, folder=self.data, behaviour=BEHAVIOUR)
 
 
 def _slug(task: str) -> str:
@@ -127,7 +141,7 @@ def policy_rewards(task: str, method: str, seed: int, data: Any, folder: Path = 
     path = (
         folder
         / "policy_rewards"
-        / f"{_slug(task)}_{method}_ratio{TASKS[task]:g}_seed{seed}_n{len(data)}.npz"
+        / f"{_slug(task)}_{BEHAVIOUR}_{method}_ratio{TASKS[task]:g}_seed{seed}_n{len(data)}.npz"
     )
     if path.exists():
         cached = read_arrays_npz(path)
@@ -141,9 +155,29 @@ def policy_rewards(task: str, method: str, seed: int, data: Any, folder: Path = 
     return filled
 
 
+def code_state() -> dict[str, Any]:
+    """The commit this run's code came from and the source files changed since (a row made
+    with uncommitted code says so in its config.json)."""
+    import subprocess
+
+    root = Path(__file__).resolve().parents[1]
+
+    def git(*args: str) -> str:
+        try:
+            out = subprocess.run(
+                ["git", *args], cwd=root, capture_output=True, text=True, check=True, timeout=30
+            )
+        except (OSError, subprocess.SubprocessError):
+            return ""
+        return out.stdout.strip()
+
+    dirty = git("status", "--porcelain", "--", "src", "bench/policy.py", "bench/common.py")
+    return {"commit": git("rev-parse", "HEAD"), "uncommitted": dirty.splitlines()}
+
+
 def run_job(job: Job) -> dict[str, Any]:
     """One (task, method, seed) run in a worker: rewards, training, evaluation, files."""
-    from rewardprop.rl.training import save_run, train_policy
+    from rewardprop.rl.training import reward_scale_for, save_run, train_policy
     from rewardprop.threads import set_threads
 
     set_threads(1)
@@ -162,16 +196,21 @@ def run_job(job: Job) -> dict[str, Any]:
         eval_episodes=job.eval_episodes,
         labelled_fraction=UDS_LABELLED_FRACTION if job.method == "zero" else None,
         threads=1,
+        device=job.device,
+        # the task's fixed scale (rewardprop.rl.training.REWARD_SCALES), whatever the method
+        reward_scale=reward_scale_for(job.task),
+        hidden_units=HIDDEN_UNITS,
     )
     size = "" if job.transitions == STUDY_TRANSITIONS else f", {job.transitions}"
     save_run(
         job.run_dir,
         trained,
         {
-            "dataset": f"bench.common.study_dataset({job.task!r}{size})",
+            "dataset": f"bench.common.study_dataset({job.task!r}{size}, behaviour={BEHAVIOUR!r})",
             "reward_method": job.method,
             "label_ratio": TASKS[job.task],
             "reward_seconds": reward_seconds,
+            "code": code_state(),
         },
     )
     final = trained.curve[-1]
@@ -235,8 +274,10 @@ def measure(task: str, steps: int, args: argparse.Namespace) -> None:
     from rewardprop.rl.evaluation import evaluate_policy
     from rewardprop.rl.training import train_policy
 
-    data = study_dataset(task, args.transitions, folder=args.data)
-    trained = train_policy(data, "crr", steps, seed=0, threads=1)
+    data = study_dataset(task, args.transitions, folder=args.data, behaviour=BEHAVIOUR)
+    trained = train_policy(
+        data, "crr", steps, seed=0, threads=1, hidden_units=HIDDEN_UNITS, device=args.device
+    )
     t0 = time.perf_counter()
     evaluate_policy(trained.algo, task, 1, seed=0)
     episode_s = time.perf_counter() - t0
@@ -245,7 +286,8 @@ def measure(task: str, steps: int, args: argparse.Namespace) -> None:
     n_evals = args.steps // args.eval_every
     per_run = args.steps / sps + n_evals * args.eval_episodes * episode_s
     print(
-        f"{task}: CRR {sps:.1f} gradient steps/s ({steps} steps, batch 256, one thread); "
+        f"{task}: CRR {sps:.1f} gradient steps/s ({steps} steps, batch 256, hidden "
+        f"{HIDDEN_UNITS}, one thread, device {trained.config['device']}); "
         f"one evaluation episode {episode_s:.2f} s"
     )
     print(
@@ -262,7 +304,14 @@ def parser() -> argparse.ArgumentParser:
     ap.add_argument("--steps", type=int, default=STEPS, help="gradient steps per run")
     ap.add_argument("--eval-every", type=int, default=EVAL_EVERY)
     ap.add_argument("--eval-episodes", type=int, default=EVAL_EPISODES)
-    ap.add_argument("--workers", type=int, default=2, help="worker processes (one thread each)")
+    ap.add_argument(
+        "--workers", type=int, default=1,
+        help="worker processes (one thread each; 1 leaves the second core to others)",
+    )  # fmt: skip
+    ap.add_argument(
+        "--device", default="auto",
+        help="auto (CUDA when torch sees a GPU, else CPU), cpu, cuda or cuda:N",
+    )  # fmt: skip
     ap.add_argument("--tasks", nargs="+", default=list(TASKS), choices=list(TASKS))
     ap.add_argument("--methods", nargs="+", default=list(METHODS), choices=METHODS)
     ap.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2])
@@ -305,6 +354,7 @@ def main(argv: list[str] | None = None) -> int:
     if args.markdown_only:
         rows = results_table(csv_path).read()
     else:
+        # seed-major: a study stopped early holds whole seeds of every task and method
         jobs = [
             Job(
                 t,
@@ -315,10 +365,11 @@ def main(argv: list[str] | None = None) -> int:
                 args.eval_episodes,
                 args.transitions,
                 args.data,
+                args.device,
             )
+            for s in args.seeds
             for t in args.tasks
             for m in args.methods
-            for s in args.seeds
         ]
         rows = run_study(jobs, max(1, args.workers), csv_path)
     from policy_report import plot_curves, write_markdown

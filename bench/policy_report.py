@@ -17,7 +17,7 @@ from typing import Any
 import numpy as np
 
 from common import machine_facts
-from policy import LABELS, METHODS, RIVALS, TASKS, Job, _slug
+from policy import BEHAVIOUR, CONTENDERS, HIDDEN_UNITS, LABELS, RIVALS, TASKS, Job, _slug
 
 
 def _stats(values: Sequence[float]) -> tuple[float, float, int]:
@@ -32,79 +32,109 @@ def _cell(values: Sequence[float], digits: int = 1) -> str:
     return f"{mean:.{digits}f} ± {std:.{digits}f}" + ("" if n == 3 else f" (n={n})")
 
 
-def verdict(by: dict[tuple[str, str], list[float]], tasks: Sequence[str]) -> list[str]:
-    """The verdict paragraph, from the per-(task, method) final returns over seeds.
+def _standing(mine: Sequence[float], theirs: Sequence[float]) -> str:
+    """``ahead``, ``level`` or ``behind``: level when the means differ by less than the larger
+    of the two seed standard deviations."""
+    m_mean, m_std, _ = _stats(mine)
+    t_mean, t_std, _ = _stats(theirs)
+    if abs(m_mean - t_mean) < max(m_std, t_std):
+        return "level"
+    return "ahead" if m_mean > t_mean else "behind"
 
-    TRAIN matches a rival on a task when its mean return is at least the rival's, or short of
-    it by less than the larger of the two seed standard deviations.
-    """
-    wins, compared, ratios, lines = 0, 0, [], []
+
+def _share(mine: Sequence[float], oracle: Sequence[float]) -> float | None:
+    o = _stats(oracle)[0] if oracle else 0.0
+    return 100.0 * _stats(mine)[0] / o if o > 0 else None
+
+
+def oracle_check(by: dict[tuple[str, str], list[float]], tasks: Sequence[str]) -> list[str]:
+    """Can the study rank rewards? CRR on the true rewards against BC and UDS per task."""
+    rows, beats, compared = [], 0, 0
     for task in tasks:
-        train = by.get((task, "train"), [])
-        rivals = {m: by[(task, m)] for m in RIVALS if by.get((task, m))}
-        if not train or len(rivals) < len(RIVALS):
+        oracle, bc, uds = (by.get((task, m), []) for m in ("oracle", "bc", "zero"))
+        if not (oracle and bc and uds):
             continue
         compared += 1
-        t_mean, t_std, _ = _stats(train)
-        lost = []
-        for m, vals in rivals.items():
-            r_mean, r_std, _ = _stats(vals)
-            if t_mean < r_mean and r_mean - t_mean >= max(t_std, r_std):
-                lost.append(LABELS.get(m, m))
-        if not lost:
-            wins += 1
-        else:
-            lines.append(f"{task} (behind {', '.join(lost)})")
-        oracle = by.get((task, "oracle"), [])
-        if oracle and _stats(oracle)[0] > 0:
-            ratios.append(100.0 * t_mean / _stats(oracle)[0])
-    if not compared:
-        return ["Not enough finished runs for a verdict yet."]
-    text = (
-        f"TRAIN matches or beats every non-oracle baseline (zero/UDS, TGR, Phi_GCN, BC) on "
-        f"{wins} of {compared} tasks (match: mean return at least the baseline's, or short of it "
-        "by less than the larger seed standard deviation)"
-    )
-    text += "." if not lines else f"; it falls behind on {', '.join(lines)}."
-    if ratios:
-        text += (
-            f" Its return averages {np.mean(ratios):.0f} % of the oracle's over "
-            f"{len(ratios)} tasks (per task: {', '.join(f'{r:.0f} %' for r in ratios)})."
+        o, b, u = (_stats(v)[0] for v in (oracle, bc, uds))
+        beats += o > b and o > u
+        rows.append(
+            f"| {task} | {o:.1f} | {b:.1f} ({_standing(oracle, bc)}) | "
+            f"{u:.1f} ({_standing(oracle, uds)}) |"
         )
-    return [text, "", *why(by, tasks)]
-
-
-def why(by: dict[tuple[str, str], list[float]], tasks: Sequence[str]) -> list[str]:
-    """What the numbers say about the cause: does the reward signal reach the policy at all
-    at this budget (spread of the CRR runs against the seed noise), and how BC compares."""
-    crr = [m for m in METHODS if m != "bc"]
-    spread: list[float] = []
-    noise: list[float] = []
-    bc_wins, oracle_best = 0, 0
-    for task in tasks:
-        means = [_stats(by[(task, m)])[0] for m in crr if by.get((task, m))]
-        stds = [_stats(by[(task, m)])[1] for m in crr if by.get((task, m))]
-        if len(means) < len(crr) or not by.get((task, "bc")):
-            continue
-        scale = max(abs(float(np.mean(means))), 1e-9)
-        spread.append((max(means) - min(means)) / scale)
-        noise.append(float(np.mean(stds)) / scale)
-        bc_wins += _stats(by[(task, "bc")])[0] > max(means)
-        oracle_best += _stats(by[(task, "oracle")])[0] >= max(means)
-    if not spread:
-        return []
+    if not compared:
+        return ["Not enough finished runs to check the oracle yet."]
     return [
-        f"Why, from the measurements: across the five CRR runs of a task (TRAIN, oracle, UDS, "
-        f"TGR, Phi_GCN rewards) the best and worst mean returns differ by "
-        f"{100 * np.median(spread):.0f} % of their mean (median over tasks), against a seed "
-        f"standard deviation of {100 * np.median(noise):.0f} %, and CRR on the *true* rewards "
-        f"is the best CRR run on only {oracle_best} of {len(spread)} tasks; BC, which needs no "
-        "critic, beats every "
-        f"CRR run on {bc_wins} of {len(spread)} tasks. At this budget the critic has not yet "
-        "turned any reward signal into a better policy, so the table cannot separate the "
-        "reward methods; it shows the pipeline working end to end, not the paper's ranking. "
-        "The datasets hold near-expert episodes (the behaviour mixture of `make-dataset`), "
-        "which is what BC exploits. Reward accuracy per method is in reward_accuracy.md."
+        f"CRR on the true rewards beats both BC and UDS in mean return on {beats} of {compared} "
+        "tasks (the study can rank rewards where it does; ahead/level/behind: the oracle's "
+        "standing, level when the means differ by less than the larger seed std).",
+        "",
+        "| task | oracle | BC | zero (UDS) |",
+        "|---|---|---|---|",
+        *rows,
+    ]
+
+
+def verdict(by: dict[tuple[str, str], list[float]], tasks: Sequence[str]) -> list[str]:
+    """The verdict, from the per-(task, method) final returns over seeds: per task, where CRR
+    on each contender's rewards (TRAIN, the default) stands against every non-oracle baseline
+    and as a share of the oracle's return; then the paper's claim over the tasks.
+
+    A contender matches a baseline on a task when it is ahead or level (:func:`_standing`).
+    """
+    lines = [
+        "| task | rewards | " + " | ".join(LABELS.get(m, m) for m in RIVALS) + " | % of oracle |",
+        "|---|---|" + "---|" * len(RIVALS) + "---|",
+    ]
+    summary = []
+    for method in CONTENDERS:
+        wins, compared, shares = 0, 0, []
+        for task in tasks:
+            mine = by.get((task, method), [])
+            rivals = {m: by[(task, m)] for m in RIVALS if by.get((task, m))}
+            if not mine or len(rivals) < len(RIVALS):
+                continue
+            compared += 1
+            standing = {m: _standing(mine, v) for m, v in rivals.items()}
+            wins += all(st != "behind" for st in standing.values())
+            share = _share(mine, by.get((task, "oracle"), []))
+            if share is not None:
+                shares.append(share)
+            cells = [
+                f"{standing[m]} ({_stats(mine)[0] - _stats(rivals[m])[0]:+.1f})" for m in RIVALS
+            ]
+            lines.append(
+                f"| {task} | {LABELS.get(method, method)} | "
+                + " | ".join(cells)
+                + f" | {'' if share is None else f'{share:.0f} %'} |"
+            )
+        if not compared:
+            continue
+        text = (
+            f"CRR on {LABELS.get(method, method)}'s rewards matches or beats every non-oracle "
+            f"baseline (zero/UDS, TGR, Phi_GCN, BC) on {wins} of {compared} tasks"
+        )
+        if shares:
+            text += (
+                f" and reaches {np.mean(shares):.0f} % of the oracle's return on average "
+                f"(per task {', '.join(f'{r:.0f} %' for r in shares)})"
+            )
+        moon = wins >= min(3, compared) and bool(shares) and float(np.mean(shares)) >= 95.0
+        text += (
+            f"; the moonshot (every baseline on 3 of 4 tasks and 95 % of the oracle on average) "
+            f"is {'met' if moon and compared >= 4 else 'not met'}"
+            + ("" if compared >= 4 else f" (only {compared} tasks compared so far)")
+            + "."
+        )
+        summary.append(text)
+    if not summary:
+        return ["Not enough finished runs for a verdict yet."]
+    return [
+        *summary,
+        "",
+        "Standing per task (cell: ahead / level / behind the baseline, level when the means "
+        "differ by less than the larger seed std; in brackets the difference in mean return):",
+        "",
+        *lines,
     ]
 
 
@@ -134,13 +164,18 @@ def _header(
         "",
         f"Machine: {machine_facts(1)}; worker processes: {args.workers}.",
         "",
-        f"Budget: {args.steps:,} gradient steps per run (CRR, d3rlpy 2.8 defaults, batch 256; "
-        f"BC for `bc`), evaluated every {args.eval_every:,} steps (episodes per evaluation: "
+        f"Budget: {args.steps:,} gradient steps per run (CRR as d3rlpy's reproduction script: "
+        "binary weights, mean advantage, soft target updates, lr 3e-4, batch 256; hidden units "
+        f"{'x'.join(map(str, HIDDEN_UNITS))}; observations standardised; rewards times the "
+        "task's fixed scale, Meta-World 0.1, dm_control 1.0, for every method; BC for `bc`), "
+        f"evaluated every {args.eval_every:,} steps (episodes per evaluation: "
         f"{args.eval_episodes}; the run's seed seeds the evaluation episodes, so every method "
         "meets the same goals and initial states). Cells: the final evaluation's mean return, "
         "mean ± std over "
-        f"seeds {' '.join(map(str, args.seeds))}. Datasets: `bench/common.study_dataset(task)` "
-        f"({args.transitions:,} transitions); label ratios "
+        f"seeds {' '.join(map(str, args.seeds))}. Datasets: `bench/common.study_dataset(task, "
+        f"behaviour={BEHAVIOUR!r})` ({args.transitions:,} transitions of `make-dataset "
+        f"--behaviour {BEHAVIOUR}`: mostly near-random and medium episodes, a few good ones); "
+        "label ratios "
         + ", ".join(f"{t.split('/')[1]} {TASKS[t]:.0%}" for t in tasks)
         + "; the seed picks the label mask.",
         "",
@@ -176,6 +211,7 @@ def write_markdown(rows: list[dict[str, Any]], args: argparse.Namespace, command
         for task in mw:
             cells = [_cell(success.get((task, m), []), 2) for m in methods]
             lines.append(f"| {task} | " + " | ".join(cells) + " |")
+    lines += ["", "## Can the study rank rewards?", "", *oracle_check(returns, tasks)]
     lines += ["", "## Verdict", "", *verdict(returns, tasks), ""]
     lines += [
         "Learning curves (mean over seeds, band ± std): "

@@ -14,7 +14,13 @@ from rewardprop.errors import InputError
 pytest.importorskip("d3rlpy")
 
 from rewardprop.rl.evaluation import evaluate_policy
-from rewardprop.rl.sampling import UDSDataset, n_labelled_per_batch, uds_batch_rows
+from rewardprop.rl.sampling import (
+    ArrayBatches,
+    UDSDataset,
+    n_labelled_per_batch,
+    sampleable_rows,
+    uds_batch_rows,
+)
 from rewardprop.rl.training import (
     CONFIG_FILE,
     CURVE_CSV,
@@ -138,3 +144,98 @@ def test_evaluation_is_deterministic_for_a_seed() -> None:
     assert dmc.success_rate is None
     with pytest.raises(InputError, match="episodes"):
         evaluate_policy(policy, task, episodes=0, seed=0)
+
+
+def test_crr_config_is_the_reproductions_with_scalers() -> None:
+    from d3rlpy.preprocessing import MultiplyRewardScaler, StandardObservationScaler
+
+    from rewardprop.rl.training import CRR_SETTINGS, algo_config, reward_scale_for
+
+    crr = algo_config("crr", reward_scale_for("metaworld/drawer-open-v3"), (64, 32), 128)
+    assert (crr.weight_type, crr.advantage_type, crr.target_update_type) == (
+        "binary",
+        "mean",
+        "soft",
+    )
+    assert {k: getattr(crr, k) for k in CRR_SETTINGS} == CRR_SETTINGS
+    assert crr.batch_size == 128 and crr.actor_encoder_factory.hidden_units == [64, 32]
+    assert isinstance(crr.observation_scaler, StandardObservationScaler)
+    assert isinstance(crr.reward_scaler, MultiplyRewardScaler)
+    assert crr.reward_scaler.multiplier == 0.1
+    assert reward_scale_for("dmc/cartpole-swingup") == 1.0 and reward_scale_for(None) == 1.0
+    bc = algo_config("bc")
+    assert bc.reward_scaler is None and isinstance(bc.observation_scaler, StandardObservationScaler)
+    for bad in (0.0, -1.0, float("nan")):
+        with pytest.raises(InputError) as err:
+            algo_config("crr", bad)
+        assert err.value.field == "reward_scale"
+    with pytest.raises(InputError) as err:
+        algo_config("crr", hidden_units=())
+    assert err.value.field == "hidden_units"
+
+
+def test_reward_scale_comes_from_the_task_and_is_recorded() -> None:
+    from dataclasses import replace
+
+    t, _ = smooth_dataset(n=300, label_ratio=1.0, seed=1)
+    mw = replace(t, metadata={"task": "metaworld/reach-v3"})
+    cfg = train_policy(mw, "crr", steps=4, seed=0, hidden_units=(16, 16)).config
+    assert (cfg["reward_scale"], cfg["hidden_units"]) == (0.1, [16, 16])
+    assert "metaworld/reach-v3" in cfg["reward_scale_source"]
+    assert cfg["d3rlpy_config"]["reward_scaler"]["params"]["multiplier"] == 0.1
+    # the fitted observation scaler (the dataset's mean and std) is part of the saved config
+    scaler = cfg["d3rlpy_config"]["observation_scaler"]
+    assert scaler["type"] == "standard" and len(scaler["params"]["mean"]) == t.obs_dim
+    given = train_policy(mw, "crr", steps=4, seed=0, reward_scale=0.5, hidden_units=(16,))
+    assert given.config["reward_scale"] == 0.5 and given.config["reward_scale_source"] == "given"
+    assert train_policy(t, "bc", steps=4, seed=0).config["reward_scale"] is None
+
+
+@pytest.mark.sim
+@pytest.mark.slow
+def test_crr_on_true_rewards_beats_a_random_policy() -> None:
+    """The study's CRR learns: on 20 replay-like drawer-open episodes, 2,000 steps of CRR on the
+    true rewards more than double a uniform random policy's return on the same episodes."""
+    pytest.importorskip("metaworld")
+    from rewardprop.envs import make_dataset
+
+    task = "metaworld/drawer-open-v3"
+    data = make_dataset(task, 20, seed=0, behaviour="replay")
+    trained = train_policy(data, "crr", steps=2000, seed=0, hidden_units=(128, 128))
+    crr = evaluate_policy(trained.algo, task, 3, seed=0)
+    rng = np.random.default_rng(0)
+    uniform = evaluate_policy(lambda obs: rng.uniform(-1, 1, 4), task, 3, seed=0)
+    assert crr.return_mean > 2 * uniform.return_mean, (crr.returns, uniform.returns)
+
+
+def test_array_batches_match_d3rlpys_own_transitions() -> None:
+    """The vectorised batches hold what d3rlpy's transition picker gives for the same rows,
+    with an episode that ends in a terminal (zero next observation) and ones that time out."""
+    from dataclasses import replace
+
+    t, _ = smooth_dataset(n=300, label_ratio=1.0, seed=3)
+    terminals = np.asarray(t.terminals).copy()
+    timeouts = np.asarray(t.timeouts).copy()
+    terminals[99], timeouts[99] = True, False
+    t = replace(t, terminals=terminals, timeouts=timeouts)
+    ds = ArrayBatches(t, seed=0)
+    episode_of, step_of = sampleable_rows(t)
+    assert ds.rows_.tolist() == np.flatnonzero(episode_of >= 0).tolist()
+    assert 99 in ds.rows_  # a terminal step is drawn, a timed-out last step is not
+    batch = ds.sample_transition_batch(64)
+    rows = ArrayBatches(t, seed=0).batch_rows(64)  # the same seed draws the same rows
+    for i, r in enumerate(rows):
+        tr = ds._transition_picker(ds.episodes[episode_of[r]], int(step_of[r]))
+        np.testing.assert_array_equal(batch.observations[i], tr.observation)
+        np.testing.assert_array_equal(batch.actions[i], tr.action)
+        np.testing.assert_array_equal(batch.rewards[i], tr.reward)
+        np.testing.assert_array_equal(batch.next_observations[i], tr.next_observation)
+        np.testing.assert_array_equal(batch.next_actions[i], tr.next_action)
+        assert batch.terminals[i, 0] == tr.terminal and batch.intervals[i, 0] == tr.interval
+    # the terminal row as a batch of its own: zeros follow it, as in d3rlpy
+    ds.batch_rows = lambda n: np.full(n, 99)  # type: ignore[method-assign]
+    only = ds.sample_transition_batch(2)
+    tr = ds._transition_picker(ds.episodes[episode_of[99]], int(step_of[99]))
+    assert tr.terminal == 1.0 and not np.any(tr.next_observation)
+    assert only.terminals[0, 0] == 1.0 and not np.any(only.next_observations)
+    np.testing.assert_array_equal(only.observations[0], tr.observation)

@@ -608,6 +608,13 @@ def make_dataset_cmd(
     seed: SeedOpt = 0,
     pixels: Annotated[int | None, typer.Option(help="also render SIZE x SIZE RGB frames")] = None,
     max_steps: Annotated[int | None, typer.Option(help="cap on the episode length")] = None,
+    behaviour: Annotated[
+        str,
+        typer.Option(
+            help="behaviour mixture: mixture (near-expert heavy, the default) or replay "
+            "(replay-buffer-like: mostly near-random and medium episodes, a few good ones)"
+        ),
+    ] = "mixture",
     threads: ThreadsOpt = None,
 ) -> None:
     """Generate a benchmark dataset from a real simulator, with every true reward kept."""
@@ -628,13 +635,16 @@ def make_dataset_cmd(
             bar_state["done"] = done
             _stage(f"episode {done}/{episodes}")
 
-        data = make_dataset(task, episodes, seed, pixels, on_episode, max_steps=max_steps)
+        data = make_dataset(
+            task, episodes, seed, pixels, on_episode, max_steps=max_steps, behaviour=behaviour
+        )
     data = replace(data, metadata={**data.metadata, "task": task})
     write_dataset(data, loc)
     seconds = time.perf_counter() - started
     card = None
     if loc.path is not None:
-        card = write_card(loc.path, data, task, seed, behaviour_mixture(task), seconds)
+        mixture = behaviour_mixture(task, behaviour=behaviour)
+        card = write_card(loc.path, data, task, seed, mixture, seconds, behaviour)
     out.print(
         f"wrote {len(data):,} transitions of {task} to {loc} in {seconds:.1f} s"
         + (f"; card {card}" if card else "")

@@ -78,6 +78,94 @@ DMC_NOISE: tuple[NoiseComponent, ...] = (
 )
 _DMC_NOISE_TEXT = "per-episode Gaussian noise on the mean action, std ~ mixture below, clipped"
 
+#: Meta-World ``replay``: like the replay buffer of an agent that learned the task, mostly
+#: near-random and medium episodes and a few good ones. Gaussian noise alone leaves the
+#: closed-loop experts succeeding (see :data:`METAWORLD_NOISE`), so the medium component
+#: replaces 70-90 % of the expert's actions by uniform random ones: measured on 10 episodes
+#: each (seed 1), a 50 % rate still succeeded in 10 of 10 on drawer-open and button-press,
+#: 70 % in 8 and 10, 80 % in 4 and 2 (hammer: 1 of 10 at 50 %, 0 from 70 %). Near-random
+#: episodes take 90-100 % random actions; the good episodes are what the reward has to single
+#: out.
+METAWORLD_REPLAY_NOISE: tuple[NoiseComponent, ...] = (
+    NoiseComponent("near_random", 0.5, 1.0, 1.5, 0.9, 1.0),
+    NoiseComponent("medium", 0.4, 0.3, 0.5, 0.7, 0.9),
+    NoiseComponent("good", 0.1, 0.05, 0.1),
+)
+
+#: dm_control ``replay``: most episodes with heavy noise, few with little, and the early SAC
+#: stages drawn more often than the late ones (:func:`replay_stage_weights`), as in an RL
+#: Unplugged-style mixture of a learning agent's experience.
+DMC_REPLAY_NOISE: tuple[NoiseComponent, ...] = (
+    NoiseComponent("high", 0.5, 0.8, 1.0),
+    NoiseComponent("medium", 0.35, 0.3, 0.5),
+    NoiseComponent("low", 0.15, 0.05, 0.2),
+)
+
+
+def replay_stage_weights(n_stages: int) -> FloatArray:
+    """Stage weights of the ``replay`` behaviour: ``n, n-1, ..., 1`` normalised (4 stages:
+    40 %, 30 %, 20 %, 10 %), so the earliest, weakest actor is drawn most often."""
+    w = np.arange(n_stages, 0, -1, dtype=np.float64)
+    out: FloatArray = w / w.sum()
+    return out
+
+
+@dataclass(frozen=True)
+class BehaviourKind:
+    """A named behaviour mixture of ``make-dataset --behaviour``.
+
+    Attributes
+    ----------
+    name : the CLI name
+    metaworld_noise, dmc_noise : the per-episode noise mixture of each suite
+    early_stages : dm_control stages weighted by :func:`replay_stage_weights` (else uniform)
+    summary : one line for the dataset card
+    """
+
+    name: str
+    metaworld_noise: tuple[NoiseComponent, ...]
+    dmc_noise: tuple[NoiseComponent, ...]
+    early_stages: bool
+    summary: str
+
+    def noise(self, suite: str) -> tuple[NoiseComponent, ...]:
+        return self.metaworld_noise if suite == "metaworld" else self.dmc_noise
+
+    def stage_weights(self, n_stages: int) -> FloatArray | None:
+        """The dm_control stage weights (None: uniform)."""
+        return replay_stage_weights(n_stages) if self.early_stages else None
+
+
+#: The behaviour mixtures by name; ``mixture`` (the first) is the default.
+BEHAVIOURS: dict[str, BehaviourKind] = {
+    "mixture": BehaviourKind(
+        "mixture",
+        METAWORLD_NOISE,
+        DMC_NOISE,
+        early_stages=False,
+        summary="near-expert heavy: 40 % near-expert, 35 % noisy, 25 % near-random episodes "
+        "(Meta-World); SAC stages drawn uniformly, half with low noise (dm_control)",
+    ),
+    "replay": BehaviourKind(
+        "replay",
+        METAWORLD_REPLAY_NOISE,
+        DMC_REPLAY_NOISE,
+        early_stages=True,
+        summary="replay-buffer-like: 50 % near-random, 40 % medium, 10 % good episodes "
+        "(Meta-World); early SAC stages drawn most often, half with heavy noise (dm_control)",
+    ),
+}
+DEFAULT_BEHAVIOUR = "mixture"
+
+
+def behaviour_kind(name: str) -> BehaviourKind:
+    """The behaviour mixture called ``name``; :class:`InputError` names the choices."""
+    if name not in BEHAVIOURS:
+        raise InputError(
+            "behaviour", f"unknown behaviour {name!r}", f"use one of {', '.join(BEHAVIOURS)}"
+        )
+    return BEHAVIOURS[name]
+
 
 def _check_mixture(components: Sequence[NoiseComponent]) -> tuple[NoiseComponent, ...]:
     comps = tuple(components)
@@ -352,7 +440,7 @@ class DMCStages(Behaviour):
         spec: TaskSpec,
         checkpoint_dir: str | Path | None = None,
         noise: Sequence[NoiseComponent] = DMC_NOISE,
-        stage_weights: Sequence[float] | None = None,
+        stage_weights: Sequence[float] | FloatArray | None = None,
     ) -> None:
         super().__init__(env, noise)
         folder = checkpoint_folder(checkpoint_dir)
@@ -403,8 +491,11 @@ class DMCStages(Behaviour):
         }
 
 
-def dmc_mixture(slug: str, checkpoint_dir: str | Path | None = None) -> dict[str, Any]:
+def dmc_mixture(
+    slug: str, checkpoint_dir: str | Path | None = None, behaviour: str = DEFAULT_BEHAVIOUR
+) -> dict[str, Any]:
     """Description of the dm_control behaviour mixture, read from ``stages.json`` if present."""
+    kind = behaviour_kind(behaviour)
     folder = checkpoint_folder(checkpoint_dir)
     paths = stage_paths(slug, folder)
     meta: dict[str, Any] = {}
@@ -415,12 +506,16 @@ def dmc_mixture(slug: str, checkpoint_dir: str | Path | None = None) -> dict[str
         except (OSError, json.JSONDecodeError):
             meta = {}
     by_file = {s.get("file"): s for s in meta.get("stages", []) if isinstance(s, dict)}
-    w = 1.0 / len(paths) if paths else 0.0
+    weights = kind.stage_weights(len(paths))
+    w = np.full(len(paths), 1.0 / max(1, len(paths))) if weights is None else weights
     return {
         "policy": f"SAC actors at several training stages (bench/train_sac.py {slug})",
         "noise": _DMC_NOISE_TEXT,
-        "stages": [{"file": p.name, "weight": w, **by_file.get(p.name, {})} for p in paths],
-        "components": [c.as_dict() for c in DMC_NOISE],
+        "stages": [
+            {"file": p.name, "weight": float(wi), **by_file.get(p.name, {})}
+            for p, wi in zip(paths, w, strict=True)
+        ],
+        "components": [c.as_dict() for c in kind.dmc_noise],
     }
 
 
@@ -429,11 +524,18 @@ def make_behaviour(
     env: SimEnv,
     checkpoint_dir: str | Path | None = None,
     noise: Sequence[NoiseComponent] | None = None,
+    behaviour: str = DEFAULT_BEHAVIOUR,
 ) -> Behaviour:
-    """The behaviour policy of a task (default noise mixture unless ``noise`` is given)."""
+    """The behaviour policy of a task: the named mixture of :data:`BEHAVIOURS` (its noise
+    replaced by ``noise`` when that is given)."""
+    kind = behaviour_kind(behaviour)
+    comps = kind.noise(spec.suite) if noise is None else noise
     if spec.suite == "metaworld":
-        return MetaWorldExpert(env, spec.name, METAWORLD_NOISE if noise is None else noise)
-    return DMCStages(env, spec, checkpoint_dir, DMC_NOISE if noise is None else noise)
+        return MetaWorldExpert(env, spec.name, comps)
+    stage_weights = None
+    if kind.early_stages:
+        stage_weights = replay_stage_weights(len(stage_paths(spec.slug, checkpoint_dir)))
+    return DMCStages(env, spec, checkpoint_dir, comps, stage_weights)
 
 
 def classify_noise(std: float, components: Sequence[NoiseComponent]) -> int:

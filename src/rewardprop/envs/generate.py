@@ -14,9 +14,9 @@ import numpy as np
 
 from rewardprop.data.transitions import Transitions
 from rewardprop.envs.behaviour import (
-    DMC_NOISE,
-    METAWORLD_NOISE,
+    DEFAULT_BEHAVIOUR,
     NoiseComponent,
+    behaviour_kind,
     classify_noise,
     dmc_mixture,
     make_behaviour,
@@ -33,12 +33,18 @@ FRAME_STACK = 3
 _SEED_HIGH = 2**31 - 1
 
 
-def behaviour_mixture(task_id: str, checkpoint_dir: str | Path | None = None) -> dict[str, Any]:
-    """The JSON-able description of a task's default behaviour mixture (for :func:`write_card`)."""
+def behaviour_mixture(
+    task_id: str, checkpoint_dir: str | Path | None = None, behaviour: str = DEFAULT_BEHAVIOUR
+) -> dict[str, Any]:
+    """The JSON-able description of a task's behaviour mixture ``behaviour`` (a name of
+    :data:`~rewardprop.envs.behaviour.BEHAVIOURS`), for :func:`write_card`."""
     spec = parse_task_id(task_id)
+    kind = behaviour_kind(behaviour)
     if spec.suite == "metaworld":
-        return metaworld_mixture(spec.name)
-    return dmc_mixture(spec.slug, checkpoint_dir)
+        described = metaworld_mixture(spec.name, kind.metaworld_noise)
+    else:
+        described = dmc_mixture(spec.slug, checkpoint_dir, kind.name)
+    return {"name": kind.name, "summary": kind.summary, **described}
 
 
 def make_dataset(
@@ -51,6 +57,7 @@ def make_dataset(
     max_steps: int | None = None,
     checkpoint_dir: str | Path | None = None,
     noise: Sequence[NoiseComponent] | None = None,
+    behaviour: str = DEFAULT_BEHAVIOUR,
 ) -> Transitions:
     """Roll out a task's behaviour mixture and return the transitions.
 
@@ -67,8 +74,10 @@ def make_dataset(
     checkpoint_dir : folder of dm_control SAC checkpoints (default
         :func:`~rewardprop.envs.behaviour.default_checkpoint_dir`: ``$REWARDPROP_CHECKPOINTS``,
         else a source checkout's committed ``bench/checkpoints``)
-    noise : the behaviour's per-episode noise mixture (default ``METAWORLD_NOISE`` or
-        ``DMC_NOISE``)
+    noise : the behaviour's per-episode noise mixture (default: the named behaviour's)
+    behaviour : a name of :data:`~rewardprop.envs.behaviour.BEHAVIOURS`: ``mixture`` (the
+        default, near-expert heavy) or ``replay`` (replay-buffer-like: mostly near-random and
+        medium episodes, a few good ones)
 
     Returns
     -------
@@ -79,12 +88,13 @@ def make_dataset(
         std), ``random_action`` (bool, the action was drawn uniformly), ``success`` (bool,
         Meta-World), ``stage`` (int16, dm_control: the checkpoint's stage number), ``pixels``.
         dm_control datasets carry ``observation_fields`` in the suite's native key order;
-        ``metadata["task"]`` is the task id.
+        ``metadata["task"]`` is the task id, ``metadata["behaviour"]`` the behaviour's name.
     """
     if isinstance(n_episodes, bool) or int(n_episodes) != n_episodes or n_episodes < 1:
         raise InputError("episodes", f"is {n_episodes!r}", "give a positive number of episodes")
     n_episodes = int(n_episodes)
     spec = parse_task_id(task_id)
+    behaviour_kind(behaviour)  # an unknown name fails before the simulator starts
     if pixels is not None:
         from rewardprop.envs.rendering import ensure_headless_gl
 
@@ -95,10 +105,11 @@ def make_dataset(
         with warnings.catch_warnings():
             # Meta-World's scripted policies warn on every clipped action gain.
             warnings.filterwarnings("ignore", message=".*Constant\\(s\\) may be too high.*")
-            behaviour = make_behaviour(spec, env, checkpoint_dir, noise)
-            data = _rollout(env, behaviour, spec.suite, n_episodes, rng, pixels, progress)
+            policy = make_behaviour(spec, env, checkpoint_dir, noise, behaviour)
+            data = _rollout(env, policy, spec.suite, n_episodes, rng, pixels, progress)
             # the task names the factor preset downstream (``--factors preset``)
-            return replace(data, metadata={**data.metadata, "task": spec.task_id})
+            meta = {**data.metadata, "task": spec.task_id, "behaviour": behaviour}
+            return replace(data, metadata=meta)
     finally:
         env.close()
 
@@ -275,6 +286,7 @@ def write_card(
     seed: int,
     mixture: Mapping[str, Any] | None,
     seconds: float,
+    behaviour: str = DEFAULT_BEHAVIOUR,
 ) -> Path:
     """Write the dataset card (JSON) beside a dataset file and return its path.
 
@@ -283,13 +295,16 @@ def write_card(
     path : the dataset file (the card goes to ``<stem>.card.json`` beside it) or the card path
     transitions : the generated dataset
     task_id, seed : what :func:`make_dataset` was called with
-    mixture : the behaviour description, e.g. :func:`behaviour_mixture` (None: the default's)
+    mixture : the behaviour description, e.g. :func:`behaviour_mixture` (None: the named
+        behaviour's)
     seconds : generation wall time
+    behaviour : the name of the behaviour mixture the data came from (``make_dataset``'s)
     """
     spec = parse_task_id(task_id)
+    kind = behaviour_kind(behaviour)
     if mixture is None:
-        mixture = behaviour_mixture(task_id)
-    components = METAWORLD_NOISE if spec.suite == "metaworld" else DMC_NOISE
+        mixture = behaviour_mixture(task_id, behaviour=kind.name)
+    components = kind.noise(spec.suite)
     from rewardprop.envs.registry import preset_for
 
     card: dict[str, Any] = {
@@ -297,6 +312,7 @@ def write_card(
         "seed": int(seed),
         "generator": "rewardprop.envs.make_dataset",
         "generator_version": _version(),
+        "behaviour": kind.name,
         "policy_mixture": dict(mixture),
         **summarise(transitions, components),
         "observation_dim": transitions.obs_dim,

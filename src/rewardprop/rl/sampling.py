@@ -1,4 +1,4 @@
-"""UDS batches: every mini-batch draws labelled and unlabelled transitions in a fixed share.
+"""Mini-batches by array indexing; UDS batches, which hold labelled transitions in a fixed share.
 
 UDS (Yu et al. 2022, "How to leverage unlabeled data in offline RL") gives every unlabelled
 transition the minimum reward (zero) and then reweights the shared data so that the zero
@@ -11,8 +11,10 @@ unlabelled one, the same as duplicating the labelled part until both halves are 
 zero rewards themselves come from the ``zero`` reward method (``ZeroFill``); this module only
 decides which rows a batch holds.
 
-The sampler is a d3rlpy ``MDPDataset`` whose ``sample_transition_batch`` is replaced, so
-d3rlpy's own ``fit``/``fitter`` trains on it unchanged.
+Both samplers are d3rlpy ``MDPDataset`` objects whose ``sample_transition_batch`` is replaced,
+so d3rlpy's own ``fit``/``fitter`` trains on them unchanged: :class:`ArrayBatches` draws rows
+uniformly (every algorithm's default) and gathers them from flat arrays, :class:`UDSDataset`
+draws them in the fixed shares.
 """
 
 from __future__ import annotations
@@ -65,8 +67,64 @@ def sampleable_rows(t: Transitions) -> tuple[IntArray, IntArray]:
     return episode.astype(np.int64), step.astype(np.int64)
 
 
-class UDSDataset(MDPDataset):  # type: ignore[misc]  # d3rlpy ships no type information
-    """An ``MDPDataset`` whose batches hold a fixed share of labelled transitions.
+class ArrayBatches(MDPDataset):  # type: ignore[misc]  # d3rlpy ships no type information
+    """An ``MDPDataset`` whose mini-batches are gathered from flat arrays by numpy indexing.
+
+    d3rlpy's own ``sample_transition_batch`` builds a batch with a Python loop over its
+    transitions (4.1 ms per batch of 256 on the 2-core machine, a sixth to a third of a CRR
+    step); indexing precomputed arrays gives the same batch contents, d3rlpy's rules
+    included: the last step of an episode that timed out is never drawn (d3rlpy has no next
+    observation for it), a terminal step's next observation and action are zeros, intervals
+    are 1. The batches carry no ``Transition`` objects (only return-to-go algorithms such as
+    Cal-QL read them, none of :data:`~rewardprop.rl.training.ALGOS`).
+
+    Parameters
+    ----------
+    transitions : every reward filled
+    seed : seeds the batch draws (a generator of its own, not numpy's global state)
+
+    Attributes
+    ----------
+    rows_ : ndarray of shape (n,), the sampleable rows
+    """
+
+    def __init__(self, transitions: Transitions, seed: int) -> None:
+        arrays = mdp_arrays(transitions)
+        super().__init__(**arrays)
+        episode_of, _ = sampleable_rows(transitions)
+        self.rows_ = np.flatnonzero(episode_of >= 0).astype(np.int64)
+        n = len(transitions)
+        terminal = np.asarray(transitions.terminals, dtype=bool)[:, None]
+        following = np.minimum(np.arange(n) + 1, n - 1)
+        self._obs = arrays["observations"]
+        self._act = arrays["actions"]
+        self._rew = arrays["rewards"]
+        self._next_obs = np.where(terminal, np.float32(0), self._obs[following])
+        self._next_act = np.where(terminal, np.float32(0), self._act[following])
+        self._term = terminal.astype(np.float32)
+        self._rng = make_rng(seed)
+
+    def batch_rows(self, batch_size: int) -> IntArray:
+        """The rows of the next batch: uniform over :attr:`rows_`, with replacement."""
+        out: IntArray = self.rows_[self._rng.integers(0, self.rows_.size, batch_size)]
+        return out
+
+    def sample_transition_batch(self, batch_size: int) -> Any:
+        rows = self.batch_rows(batch_size)
+        return TransitionMiniBatch(
+            observations=self._obs[rows],
+            actions=self._act[rows],
+            rewards=self._rew[rows],
+            next_observations=self._next_obs[rows],
+            next_actions=self._next_act[rows],
+            terminals=self._term[rows],
+            intervals=np.ones((rows.size, 1), dtype=np.float32),
+            transitions=[],
+        )
+
+
+class UDSDataset(ArrayBatches):
+    """Batches that hold a fixed share of labelled transitions (:func:`uds_batch_rows`).
 
     Parameters
     ----------
@@ -87,12 +145,10 @@ class UDSDataset(MDPDataset):  # type: ignore[misc]  # d3rlpy ships no type info
                 f"is {labelled_fraction}",
                 "give the share of each batch taken from labelled transitions, in (0, 1)",
             )
-        super().__init__(**mdp_arrays(transitions))
-        self._episode_of, self._step_of = sampleable_rows(transitions)
-        ok = self._episode_of >= 0
-        lab = transitions.labelled_mask
-        self.labelled_rows_ = np.flatnonzero(ok & lab).astype(np.int64)
-        self.unlabelled_rows_ = np.flatnonzero(ok & ~lab).astype(np.int64)
+        super().__init__(transitions, seed)
+        lab = transitions.labelled_mask[self.rows_]
+        self.labelled_rows_ = self.rows_[lab]
+        self.unlabelled_rows_ = self.rows_[~lab]
         if self.labelled_rows_.size == 0 or self.unlabelled_rows_.size == 0:
             raise InputError(
                 "labelled",
@@ -102,20 +158,12 @@ class UDSDataset(MDPDataset):  # type: ignore[misc]  # d3rlpy ships no type info
                 "--labelled-fraction",
             )
         self.labelled_fraction = float(labelled_fraction)
-        self._rng = make_rng(seed)
 
-    def sample_transition_batch(self, batch_size: int) -> Any:
-        rows = uds_batch_rows(
+    def batch_rows(self, batch_size: int) -> IntArray:
+        return uds_batch_rows(
             self._rng,
             self.labelled_rows_,
             self.unlabelled_rows_,
             batch_size,
             self.labelled_fraction,
-        )
-        episodes = self.episodes
-        return TransitionMiniBatch.from_transitions(
-            [
-                self._transition_picker(episodes[self._episode_of[r]], int(self._step_of[r]))
-                for r in rows
-            ]
         )

@@ -1,10 +1,15 @@
 """Train an offline policy (CRR, IQL, TD3+BC or BC) with d3rlpy on a filled dataset.
 
-The algorithms are d3rlpy 2.8's own, built from their config dataclasses with d3rlpy's
-defaults except one batch size for all (256, the batch of d3rlpy's CRR reproduction script;
-CRRConfig's own default is 100). Training runs d3rlpy's ``fitter`` with epochs of
-``eval_every`` gradient steps, writes no log folders (``NoopAdapterFactory``), and evaluates
-the policy with :func:`rewardprop.rl.evaluation.evaluate_policy` after each epoch.
+The algorithms are d3rlpy 2.8's own, built from their config dataclasses. Every algorithm
+standardises the observations (``StandardObservationScaler``, fitted on the dataset) and, except
+BC, multiplies the rewards by one scale fixed per task (:func:`reward_scale_for`: the same for
+every reward method, so no method is rescaled by its own errors). CRR runs as d3rlpy's
+reproduction script (``reproductions/offline/crr.py``) runs it: binary advantage weights, mean
+advantage, soft target updates, batch 256, learning rates 3e-4 (:data:`CRR_SETTINGS`). Without
+the scalers CRR with d3rlpy's defaults stayed at a return of 400 on drawer-open for 12,000
+steps (issue 14); with both it reached 3,399 at 3,000. Training runs d3rlpy's ``fitter`` with
+epochs of ``eval_every`` gradient steps, writes no log folders (``NoopAdapterFactory``), and
+evaluates the policy with :func:`rewardprop.rl.evaluation.evaluate_policy` after each epoch.
 """
 
 from __future__ import annotations
@@ -29,6 +34,24 @@ from rewardprop.rl.evaluation import evaluate_policy
 ALGOS = ("crr", "iql", "td3bc", "bc")
 #: One batch size for every algorithm (d3rlpy's CRR reproduction script uses 256).
 BATCH_SIZE = 256
+#: Hidden units of every actor and critic network (d3rlpy's default encoder is 256, 256).
+HIDDEN_UNITS: tuple[int, ...] = (256, 256)
+#: CRR as in d3rlpy's ``reproductions/offline/crr.py``: CRRConfig's defaults are exponential
+#: weights and hard target updates every 100 steps; the reproduction uses binary weights
+#: (``1[A(s, a) > 0]``: imitate the dataset actions the critic rates above the policy's mean),
+#: the mean advantage over 4 sampled actions, and Polyak target updates (tau 5e-3).
+CRR_SETTINGS: dict[str, Any] = {
+    "actor_learning_rate": 3e-4,
+    "critic_learning_rate": 3e-4,
+    "weight_type": "binary",
+    "advantage_type": "mean",
+    "target_update_type": "soft",
+}
+#: Reward scale per suite, fixed per task and shared by every reward method: Meta-World's
+#: per-step rewards lie in [0, 10] and dm_control's in [0, 1], so both reach the critic in
+#: [0, 1] (returns up to 100 at gamma 0.99). Meta-World's unscaled rewards kept CRR from
+#: learning at all (issue 14).
+REWARD_SCALES: dict[str, float] = {"metaworld": 0.1, "dmc": 1.0}
 #: File names inside a run folder.
 POLICY_FILE, CONFIG_FILE, CURVE_CSV, CURVE_PNG = (
     "policy.d3",
@@ -80,19 +103,54 @@ class TrainedPolicy:
         return steps / self.train_seconds if self.train_seconds > 0 else math.nan
 
 
-def algo_config(algo: str) -> Any:
-    """The d3rlpy config of an algorithm: d3rlpy's defaults, batch size :data:`BATCH_SIZE`.
+def reward_scale_for(task_id: str | None) -> float:
+    """The reward scale of a task (:data:`REWARD_SCALES` by suite); 1.0 for an unknown task."""
+    if task_id is None:
+        return 1.0
+    from rewardprop.envs.registry import parse_task_id
 
-    CRR's defaults are the paper's: actor and critic lr 3e-4, beta 1.0, 4 action samples,
-    mean advantage, exponential weights clipped at 20, hard target updates every 100 steps.
+    return REWARD_SCALES[parse_task_id(task_id).suite]
+
+
+def algo_config(
+    algo: str,
+    reward_scale: float = 1.0,
+    hidden_units: tuple[int, ...] = HIDDEN_UNITS,
+    batch_size: int = BATCH_SIZE,
+) -> Any:
+    """The d3rlpy config of an algorithm.
+
+    Every algorithm: standardised observations, ``hidden_units`` in each network, batch
+    ``batch_size``. The reward learners (all but BC) multiply the rewards by ``reward_scale``;
+    CRR takes :data:`CRR_SETTINGS`, IQL and TD3+BC d3rlpy's defaults (beta 1.0, 4 action
+    samples and weights clipped at 20 are CRRConfig's defaults and stay).
     """
     from d3rlpy.algos import BCConfig, CRRConfig, IQLConfig, TD3PlusBCConfig
+    from d3rlpy.models.encoders import VectorEncoderFactory
+    from d3rlpy.preprocessing import MultiplyRewardScaler, StandardObservationScaler
 
+    if not (math.isfinite(reward_scale) and reward_scale > 0):
+        raise InputError("reward_scale", f"is {reward_scale!r}", "give a positive finite scale")
+    if not hidden_units or any(int(h) < 1 for h in hidden_units):
+        raise InputError("hidden_units", f"is {hidden_units!r}", "give positive layer widths")
+    if int(batch_size) < 2:
+        raise InputError("batch_size", f"is {batch_size!r}", "give a batch of at least 2")
+    encoder = VectorEncoderFactory(hidden_units=[int(h) for h in hidden_units])
+    common: dict[str, Any] = {
+        "batch_size": int(batch_size),
+        "observation_scaler": StandardObservationScaler(),
+    }
+    learners = {**common, "reward_scaler": MultiplyRewardScaler(float(reward_scale))}
+    nets = {"actor_encoder_factory": encoder, "critic_encoder_factory": encoder}
     configs: dict[str, Callable[[], Any]] = {
-        "crr": lambda: CRRConfig(batch_size=BATCH_SIZE),
-        "iql": lambda: IQLConfig(batch_size=BATCH_SIZE),
-        "td3bc": lambda: TD3PlusBCConfig(batch_size=BATCH_SIZE),
-        "bc": lambda: BCConfig(batch_size=BATCH_SIZE),
+        "crr": lambda: CRRConfig(**learners, **nets, **CRR_SETTINGS),
+        "iql": lambda: IQLConfig(
+            **learners,
+            **nets,
+            value_encoder_factory=VectorEncoderFactory(hidden_units=[int(h) for h in hidden_units]),
+        ),
+        "td3bc": lambda: TD3PlusBCConfig(**learners, **nets),
+        "bc": lambda: BCConfig(**common, encoder_factory=encoder),
     }
     if algo not in configs:
         raise InputError("algo", f"unknown algorithm {algo!r}", f"use one of {', '.join(ALGOS)}")
@@ -136,7 +194,7 @@ def _policy_dataset(
     """
     from dataclasses import replace
 
-    from rewardprop.rl.adapter import to_mdp_dataset
+    from rewardprop.rl.sampling import ArrayBatches, UDSDataset
 
     t = replace(t, actions=np.clip(np.asarray(t.actions), -1.0, 1.0))
     if algo == "bc":
@@ -146,12 +204,10 @@ def _policy_dataset(
             raise InputError(
                 "labelled_fraction", "has no effect on bc", "drop --labelled-fraction for bc"
             )
-        return to_mdp_dataset(t), t
+        return ArrayBatches(t, seed), t
     if labelled_fraction is not None:
-        from rewardprop.rl.sampling import UDSDataset
-
         return UDSDataset(t, labelled_fraction, seed), t
-    return to_mdp_dataset(t), t
+    return ArrayBatches(t, seed), t
 
 
 def train_policy(
@@ -168,6 +224,9 @@ def train_policy(
     progress: Progress | None = None,
     device: str = "cpu",
     threads: int | None = None,
+    reward_scale: float | None = None,
+    hidden_units: tuple[int, ...] = HIDDEN_UNITS,
+    batch_size: int = BATCH_SIZE,
 ) -> TrainedPolicy:
     """Train ``algo`` on ``transitions`` for ``steps`` gradient steps.
 
@@ -186,6 +245,9 @@ def train_policy(
     progress : see :data:`Progress`
     device : ``cpu``, ``auto``, ``cuda`` or ``cuda:N``
     threads : torch/BLAS threads (default 1, or ``$REWARDPROP_THREADS``)
+    reward_scale : multiplies every reward before training (not BC); None:
+        :func:`reward_scale_for` the dataset's task (``transitions.task``, else ``eval_task``)
+    hidden_units, batch_size : network widths and batch size (:func:`algo_config`)
     """
     if isinstance(steps, bool) or int(steps) != steps or steps < 1:
         raise InputError("steps", f"is {steps!r}", "give a positive number of gradient steps")
@@ -197,12 +259,21 @@ def train_policy(
             f"{every} does not divide steps {steps}",
             "give --eval-every a divisor of --steps",
         )
-    config = algo_config(algo)
     d3_device = resolve_device(device)
     if eval_task is not None:
         from rewardprop.envs.registry import parse_task_id
 
         eval_task = parse_task_id(eval_task).task_id  # fail before training, not after
+    scale_task = transitions.task or eval_task
+    scale = reward_scale_for(scale_task) if reward_scale is None else float(reward_scale)
+    scale_source = (
+        "given"
+        if reward_scale is not None
+        else f"REWARD_SCALES of {scale_task}"
+        if scale_task
+        else "no task known: 1.0"
+    )
+    config = algo_config(algo, scale, tuple(hidden_units), batch_size)
     import d3rlpy
     from d3rlpy.logging import NoopAdapterFactory
 
@@ -220,7 +291,7 @@ def train_policy(
             algo=learner,
             config={
                 "algo": algo,
-                "d3rlpy_config": json.loads(config.serialize()),
+                "d3rlpy_config": None,  # after training: the fitted scaler serialises
                 "d3rlpy_version": d3rlpy.__version__,
                 "steps": steps,
                 "eval_every": every,
@@ -232,6 +303,10 @@ def train_policy(
                 "threads": n_threads,
                 "n_transitions": len(transitions),
                 "n_labelled": transitions.n_labelled,
+                "reward_scale": None if algo == "bc" else scale,
+                "reward_scale_source": None if algo == "bc" else scale_source,
+                "hidden_units": [int(h) for h in hidden_units],
+                "observation_scaler": "standard (mean/std of the dataset)",
                 "share_of_actions_clipped": clipped,
             },
         )
@@ -263,6 +338,7 @@ def train_policy(
                 scores = (ev.return_mean, ev.return_std, success)
             trained.curve.append(CurvePoint(step, *scores, time.perf_counter() - started))
         trained.train_seconds = time.perf_counter() - started - eval_seconds
+    trained.config["d3rlpy_config"] = json.loads(learner.config.serialize())
     trained.config["train_seconds"] = trained.train_seconds
     trained.config["gradient_steps_per_second"] = trained.steps_per_second
     return trained
