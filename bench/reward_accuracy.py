@@ -207,6 +207,7 @@ DEFAULT_COLS = (
     "label_ratio",
     "seed",
     "heldout_mse",
+    "heldout_mse_folds",
     "true_mse",
     "chosen",
     "outer_choices",
@@ -292,6 +293,8 @@ def run_job(job: Job, transitions: int) -> Result:
         diag = {
             **{c: job[c] for c in ("task", "method", "label_ratio", "seed")},
             "heldout_mse": model.validation_["mse"],
+            # the fold fits' own nested error, before the correction for the refit
+            "heldout_mse_folds": model.validation_.get("mse_folds", float("nan")),
             "true_mse": result.mse,
             "chosen": getattr(model, "chosen_", ""),
             "outer_choices": " ".join(str(o["chosen"]) for o in outer),

@@ -331,7 +331,7 @@ def test_cli_bad_input_is_one_line_and_no_file(
     code, text = run("suggest", source, tmp_path / "p.txt", "--budget", 3)
     assert code == 2 and "OUT" in text
     code, text = run("suggest", source, source, "--budget", 3, "--strategy", "random")
-    assert code == 2 and "is the input" in text.replace("\n", " ")
+    assert code == 2 and "is the input" in " ".join(text.split())
     # label: an edited row, then OUT = IN
     code, _ = run("suggest", source, picks, "--budget", 3, "--strategy", "random")
     assert code == 0
@@ -343,6 +343,6 @@ def test_cli_bad_input_is_one_line_and_no_file(
     code, text = run("label", source, tmp_path / "edited.npz", out)
     assert code == 2 and "was not suggested" in text and not out.exists(), text
     code, text = run("label", source, picks, source)
-    assert code == 2 and "is the input" in text.replace("\n", " ")
+    assert code == 2 and "is the input" in " ".join(text.split())
     code, text = run("label", source, picks, picks)
     assert code == 2 and "LABELS" in text

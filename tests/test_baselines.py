@@ -109,4 +109,6 @@ def test_held_out_predictions_match_the_estimate(name: str) -> None:
     assert np.all(t.labelled_mask[held.index])
     assert np.unique(held.index).size == held.index.size
     mse = float(np.mean((held.pred - np.asarray(t.rewards)[held.index]) ** 2))
-    assert mse == pytest.approx(est.validation_["mse"], rel=1e-12)
+    # the stack's estimate is their error corrected for its refit; the raw error is reported
+    raw = est.validation_.get("mse_folds", est.validation_["mse"])
+    assert mse == pytest.approx(raw, rel=1e-12)

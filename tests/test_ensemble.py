@@ -121,18 +121,22 @@ def test_held_out_folds_never_score_labels_used_to_fit_or_weight(
     assert len(folds) == 3
     np.testing.assert_array_equal(np.sort(np.concatenate(folds)), lab_idx)  # a partition
     members = est.diagnostics_["members"]
-    # the K fold fits of every member, then the final refits on every label of the members
-    # the answer uses (after the nested estimate was scored; they fill the missing rewards)
-    refits = fits[3 * len(members) :]
-    assert len(refits) <= len(members) - 1  # TRAIN is re-solved, not refitted
-    for _, seen in refits:
-        np.testing.assert_array_equal(seen, t.labelled_mask)
-    for k, fold in enumerate(folds):
-        # fold k's out-of-fold predictions: the k-th fit of every member
-        for name, seen in fits[k * len(members) : (k + 1) * len(members)]:
-            assert not seen[fold].any(), f"{name} saw the fold it predicts"
-            others = np.setdiff1d(lab_idx, fold)
-            assert seen[others].all()
+    # the K fold fits of every member (in threads: any order), then the final refits on every
+    # label of the members the answer uses (they fill the missing rewards)
+    per_member: dict[str, list[int]] = {}
+    refits = []
+    for name, seen in fits:
+        assert not seen[~t.labelled_mask].any()
+        hidden = lab_idx[~seen[lab_idx]]
+        if hidden.size == 0:
+            refits.append(name)
+            continue
+        # a fold fit hides exactly one fold and sees every other given reward
+        matches = [k for k, f in enumerate(folds) if np.array_equal(hidden, f)]
+        assert len(matches) == 1, f"{name} hid labels that are not one fold"
+        per_member.setdefault(name, []).append(matches[0])
+    assert {m: sorted(ks) for m, ks in per_member.items()} == {m: [0, 1, 2] for m in members}
+    assert len(refits) <= len(members) and len(set(refits)) == len(refits)
     for m, per_fold in enumerate(est.member_labels_seen_):
         for k, seen_idx in enumerate(per_fold):
             assert np.intersect1d(seen_idx, folds[k]).size == 0, members[m]
@@ -148,9 +152,26 @@ def test_held_out_folds_never_score_labels_used_to_fit_or_weight(
 def test_nested_estimate_differs_from_the_choice_error_when_choices_differ(
     fitted: StackedRewards,
 ) -> None:
-    # the nested estimate is at least the error of the best candidate chosen on every fold
-    # (choosing on the scored labels themselves can only look better)
-    assert fitted.validation_["mse"] >= min(fitted.cv_mse_.values()) - 1e-12
+    # the fold fits' nested error is at least the error of the best candidate chosen on every
+    # fold (choosing on the scored labels themselves can only look better); the estimate is
+    # that error less the measured spread of the fold pipelines around the answer, capped
+    v = fitted.validation_
+    assert v["mse_folds"] >= min(fitted.cv_mse_.values()) - 1e-12
+    assert v["fold_spread"] >= 0
+    assert 0.5 * v["mse_folds"] <= v["mse"] <= v["mse_folds"]
+
+
+def test_threads_do_not_change_the_answer(
+    data: tuple[Transitions, np.ndarray], fitted: StackedRewards
+) -> None:
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        serial = fast(random_state=1, n_jobs=1).fit(data[0])
+        wide = fast(random_state=1, n_jobs=3).fit(data[0])
+    for other in (serial, wide):
+        np.testing.assert_array_equal(other.transduction_, fitted.transduction_)
+        assert other.validation_ == fitted.validation_
+        assert other.diagnostics_["member_warnings"] == fitted.diagnostics_["member_warnings"]
 
 
 def test_seeds_reproduce(data: tuple[Transitions, np.ndarray], fitted: StackedRewards) -> None:
@@ -182,6 +203,7 @@ def test_seeds_reproduce(data: tuple[Transitions, np.ndarray], fitted: StackedRe
         ({"member_params": {"mlp": 3}}, "member_params"),
         ({"validation_fraction": 1.0}, "validation_fraction"),
         ({"random_state": -1}, "random_state"),
+        ({"n_jobs": 0}, "n_jobs"),
     ],
 )
 def test_bad_params_are_named(params: dict[str, Any], field: str) -> None:

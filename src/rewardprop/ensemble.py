@@ -39,9 +39,12 @@ entry that says so.
 
 from __future__ import annotations
 
+import os
+import threading
 import time
 import warnings
 from collections.abc import Sequence
+from concurrent.futures import ThreadPoolExecutor
 from typing import Any, ClassVar
 
 import numpy as np
@@ -117,6 +120,11 @@ def _check_members(value: Any) -> None:
         raise ValueError("members repeat")
 
 
+def _check_n_jobs(value: Any) -> None:
+    if isinstance(value, bool) or not isinstance(value, int) or not (value == -1 or value >= 1):
+        raise ValueError("n_jobs must be -1 (one thread per core) or a positive int")
+
+
 def _check_member_params(value: Any) -> None:
     if value is None:
         return
@@ -163,14 +171,22 @@ class StackedRewards(Estimator):
         Any value above 0 reports the nested K-fold estimate over every given reward (every
         label is held out once; the folds are the stack's own, so the value itself does not
         change them); 0 skips it. Passed to the first member when it runs alone.
+    n_jobs : int, default -1
+        Threads for the members' fits, one lane per member (-1: one per usable core). Their
+        numeric work (FAISS, sparse solves, torch kernels) releases the GIL, so on 2 cores
+        the stack takes about 0.7x the time of one thread; the answer is the same for any
+        value.
     random_state : int or None, default 0
 
     Attributes
     ----------
     transduction_ : (Z,) every reward, given ones bit for bit, the rest within their range
     labelled_ : (Z,) bool
-    validation_ : ``mse``, ``pearson``, ``n``, ``folds`` of the nested estimate
-    heldout_ : the nested estimate's predictions of the given rewards (``HeldOutPredictions``)
+    validation_ : ``mse``, ``pearson``, ``n``, ``folds`` of the nested estimate; ``mse`` is the
+        fold pipelines' error ``mse_folds`` less their ``fold_spread`` around the answer
+        (at most half of it removed; see ``_nested_estimate``)
+    heldout_ : the nested estimate's predictions of the given rewards (``HeldOutPredictions``;
+        their error is ``validation_["mse_folds"]``)
     chosen_ : the candidate used: a member name, ``"stack"`` or ``"stack_graph"``
     weights_ : member name to stacking weight, and ``"intercept"`` (for a stack)
     cv_mse_ : candidate to its K-fold cross-validated error on the given rewards
@@ -195,6 +211,7 @@ class StackedRewards(Estimator):
         ],
         "next_observations": [NONE, BOOL],
         "validation_fraction": FRACTION,
+        "n_jobs": [Check(_check_n_jobs, "-1 or a positive int")],
         "random_state": SEED,
     }
 
@@ -209,6 +226,7 @@ class StackedRewards(Estimator):
         member_params: dict[str, dict[str, Any]] | None = None,
         next_observations: bool | None = None,
         validation_fraction: float = 0.2,
+        n_jobs: int = -1,
         random_state: int | None = 0,
     ) -> None:
         self.members = members
@@ -220,6 +238,7 @@ class StackedRewards(Estimator):
         self.member_params = member_params
         self.next_observations = next_observations
         self.validation_fraction = validation_fraction
+        self.n_jobs = n_jobs
         self.random_state = random_state
 
     # ------------------------------------------------------------------------------------
@@ -228,17 +247,26 @@ class StackedRewards(Estimator):
         with limited_threads():
             return self._fit(t)
 
-    def _member(self, name: str, seed: int, validation_fraction: float) -> Any:
+    def _member(self, name: str, seed: int, validation_fraction: float | None) -> Any:
+        """A member estimator; ``validation_fraction`` None: a fold fit or refit, which makes
+        no estimate of its own (TRAIN still holds out its default share of the labels to stop
+        its fit early, but solves no estimate folds: without that hold-out its weights grow
+        sharp, dmc/fish-swim at 10 %: 8x the error)."""
         base, flag = split_member(name)
         extra = self.member_params or {}
+        if validation_fraction is not None:
+            own: dict[str, Any] = {"validation_fraction": validation_fraction}
+        elif base == "train":
+            own = {"validation_folds": 0}
+        else:
+            own = {"validation_fraction": 0.0}
         params = {
             "next_observations": self.next_observations_ if flag is None else flag,
+            **own,
             **extra.get(base, {}),
             **(extra.get(name, {}) if name != base else {}),
         }
-        return make_method(
-            base, random_state=seed, validation_fraction=validation_fraction, **params
-        )
+        return make_method(base, random_state=seed, **params)
 
     def _effective_members(self) -> tuple[str, ...]:
         """The members, less those that repeat an earlier one once ``next_observations`` is
@@ -315,6 +343,9 @@ class StackedRewards(Estimator):
         Z = len(t)
         oof = np.full((M, Z), np.nan)  # out-of-fold predictions at the given rewards
         bag = np.zeros((M, Z))  # the fold fits' predictions, averaged, at the missing ones
+        miss = ~lab
+        # each fold fit's predictions at the missing rewards (the nested estimate's correction)
+        fold_miss = np.zeros((M, K, int(miss.sum())))
         graphs: list[Any] = []  # TRAIN's graph and answer of each fold fit
         answers: list[F64] = []
         seen: list[list[IntArray]] = [[] for _ in members]
@@ -322,25 +353,27 @@ class StackedRewards(Estimator):
         self._n_solves_unreachable = 0
         slow = ""
         seconds = self.diagnostics_["seconds"]
-        caught: list[warnings.WarningMessage] = []
+        # the sub-fold parts, drawn up front in fold order (the fits may finish in any order)
+        perms = [rng.permutation(f.size) for f in folds] if graph_member is not None else []
+        views = []
         for fold in folds:
             keep = lab.copy()
             keep[fold] = False
-            t_k = t.with_rewards(np.where(keep, rewards, np.nan), labelled=keep)
+            views.append(t.with_rewards(np.where(keep, rewards, np.nan), labelled=keep))
+        fits = self._run_fits(
+            [(name, views[k]) for k in range(K) for name in members], seed, keep_warnings=True
+        )
+        caught: list[warnings.WarningMessage] = []
+        for k, fold in enumerate(folds):
             for m, name in enumerate(members):
-                est = self._member(name, seed, 0.0)
-                t0 = time.perf_counter()
-                with warnings.catch_warnings(record=True) as got:
-                    warnings.simplefilter("always")
-                    est.fit(t_k)
+                est, fit_s, got = fits[k * M + m]
                 caught.extend(got)
-                seconds[f"fit {name}"] = seconds.get(f"fit {name}", 0.0) + (
-                    time.perf_counter() - t0
-                )
+                seconds[f"fit {name}"] = seconds.get(f"fit {name}", 0.0) + fit_s
                 values = np.asarray(est.transduction_, dtype=np.float64)
                 seen[m].append(np.flatnonzero(est.labelled_))
                 oof[m, fold] = values[fold]
                 bag[m, ~lab] += values[~lab] / K
+                fold_miss[m, k] = values[miss]
                 if name == graph_member:
                     graph = getattr(est, "graph_", None)
                     solve_s = float(est.diagnostics_.get("seconds", {}).get("solve", 0.0))
@@ -357,7 +390,9 @@ class StackedRewards(Estimator):
                     answers.append(values)
                     if graph is not None and not slow and self.train_subfolds > 1:
                         t1 = time.perf_counter()
-                        oof[m, fold] = self._subfold_oof(graph, lab, rewards, fold, values, rng)
+                        oof[m, fold] = self._subfold_oof(
+                            graph, lab, rewards, fold, values, perms[k]
+                        )
                         seconds["sub-fold solves"] = seconds.get("sub-fold solves", 0.0) + (
                             time.perf_counter() - t1
                         )
@@ -380,14 +415,19 @@ class StackedRewards(Estimator):
         chosen = min(candidates, key=lambda c: self.cv_mse_[c])
         self.chosen_ = chosen
 
+        lo, hi = float(rewards[lab].min()), float(rewards[lab].max())
+        outer: list[tuple[int, list[int], str]] = []  # (fold, the folds it was fitted on, choice)
+        preds: list[F64] = []
         if self.validation_fraction > 0:
-            preds, truths, choices = [], [], []
+            choices = []
             for o in all_folds:
                 inner = [i for i in all_folds if i != o]
                 scores = {c: combiner.cv_mse(c, inner) for c in candidates}
                 c_o = min(candidates, key=lambda c: scores[c])
-                preds.append(combiner.predict_fold(c_o, inner, o))
-                truths.append(rewards[folds[o]])
+                # clipped to the range of the rewards it was fitted from, as the answer is
+                r_in = rewards[combiner.rows(inner)]
+                preds.append(np.clip(combiner.predict_fold(c_o, inner, o), r_in.min(), r_in.max()))
+                outer.append((o, inner, c_o))
                 choices.append(
                     {
                         "fold": o,
@@ -396,41 +436,52 @@ class StackedRewards(Estimator):
                         "weighted_on": np.concatenate([folds[i] for i in inner]),
                     }
                 )
-            pred, truth = np.concatenate(preds), np.concatenate(truths)
-            self.heldout_ = HeldOutPredictions(np.concatenate([folds[o] for o in all_folds]), pred)
-            self.validation_ = {
-                "mse": float(np.mean((pred - truth) ** 2)),
-                "pearson": pearson(pred, truth),
-                "n": int(pred.size),
-                "folds": K,
-            }
             self.diagnostics_["outer_folds"] = choices
 
-        # the missing rewards: TRAIN re-solved with every given reward on each fold's graph
-        # (the unreachable nodes keep the fold fit's own fallback)
-        if has_graph and self._uses(chosen, members, combiner, str(graph_member)):
+        # TRAIN's missing rewards: each fold's graph re-solved with every given reward (the
+        # unreachable nodes keep the fold fit's own fallback); computed once, when used
+        resolved: dict[int, F64] = {}
+
+        def train_missing(k: int) -> F64:
+            if k not in resolved:
+                g = graphs[k] if graphs else None
+                resolved[k] = (
+                    answers[k][miss]
+                    if g is None
+                    else combiner.solve(g, lab, rewards, fallback=answers[k])[miss]
+                )
+            return resolved[k]
+
+        uses_train = graph_member is not None and self._uses(
+            chosen, members, combiner, graph_member
+        )
+        if has_graph and uses_train and self.final != "refit":
             m_t = members.index(str(graph_member))
-            bag[m_t, ~lab] = 0.0
-            for g, ans in zip(graphs, answers, strict=True):
-                bag[m_t, ~lab] += combiner.solve(g, lab, rewards, fallback=ans)[~lab] / K
+            bag[m_t, miss] = np.mean([train_missing(k) for k in all_folds], axis=0)
+        final_graph = None  # the graph of TRAIN fitted on every given reward
         if self.final != "bag":
-            for m, name in enumerate(members):
-                if name == graph_member or not self._uses(chosen, members, combiner, name):
-                    continue
-                t1 = time.perf_counter()
-                est = self._member(name, seed, 0.0)
-                with warnings.catch_warnings():
-                    warnings.simplefilter("ignore")  # the fold fits reported them already
-                    est.fit(t)
-                full = np.asarray(est.transduction_, dtype=np.float64)[~lab]
-                bag[m, ~lab] = full if self.final == "refit" else 0.5 * (bag[m, ~lab] + full)
-                seconds[f"refit {name}"] = time.perf_counter() - t1
+            todo = [
+                (m, name)
+                for m, name in enumerate(members)
+                if self._uses(chosen, members, combiner, name)
+            ]
+            # the fold fits reported their warnings already
+            refits = self._run_fits([(name, t) for _, name in todo], seed, keep_warnings=False)
+            for (m, name), (est, fit_s, _) in zip(todo, refits, strict=True):
+                full = np.asarray(est.transduction_, dtype=np.float64)[miss]
+                bag[m, miss] = full if self.final == "refit" else 0.5 * (bag[m, miss] + full)
+                seconds[f"refit {name}"] = fit_s
+                if name == graph_member:
+                    final_graph = getattr(est, "graph_", None)
         out = rewards.copy()
-        out[~lab] = combiner.predict_missing(chosen, bag)
-        lo, hi = float(rewards[lab].min()), float(rewards[lab].max())
-        out[~lab] = np.clip(out[~lab], lo, hi)
+        out[miss] = np.clip(combiner.predict_missing(chosen, bag, final_graph), lo, hi)
         out[lab] = rewards[lab]
         self.transduction_ = out
+
+        if outer:
+            self._nested_estimate(
+                combiner, outer, preds, out[miss], fold_miss, graph_member, train_missing
+            )
         if chosen in (STACK, STACK_GRAPH):
             w, b = combiner.weights(list(all_folds))
             self.weights_ = {**dict(zip(members, map(float, w), strict=True)), "intercept": b}
@@ -461,6 +512,97 @@ class StackedRewards(Estimator):
         )
         return self
 
+    def _run_fits(
+        self, jobs: list[tuple[str, Transitions]], seed: int, keep_warnings: bool
+    ) -> list[tuple[Any, float, list[warnings.WarningMessage]]]:
+        """Fit ``(member, data)`` jobs; return ``(estimator, seconds, warnings)`` in job order.
+
+        Each member's fits form one lane, run in order (TRAIN's fit scopes warning filters,
+        which two of its fits at once would tangle); the lanes share ``n_jobs`` threads.
+        FAISS, the sparse solves and torch's kernels release the GIL, so the lanes overlap;
+        the estimators seed their own generators (torch's global one under
+        :data:`rewardprop.seeding.TORCH_RNG_LOCK`), so the answer does not depend on the
+        thread count or on timing.
+        """
+        collector = _ThreadWarnings()
+        results: list[Any] = [None] * len(jobs)
+
+        def lane(indices: list[int]) -> None:
+            for i in indices:
+                name, data = jobs[i]
+                collector.start()
+                est = self._member(name, seed, None)
+                t0 = time.perf_counter()
+                est.fit(data)
+                fit_s = time.perf_counter() - t0
+                got = collector.stop()
+                results[i] = (est, fit_s, got if keep_warnings else [])
+
+        lanes: dict[str, list[int]] = {}
+        for i, (name, _) in enumerate(jobs):
+            lanes.setdefault(name, []).append(i)
+        n_threads = _n_threads(self.n_jobs, len(lanes))
+        with warnings.catch_warnings():
+            warnings.simplefilter("always")
+            warnings.showwarning = collector.show
+            if n_threads == 1:
+                for indices in lanes.values():
+                    lane(indices)
+            else:
+                with ThreadPoolExecutor(n_threads, thread_name_prefix="rewardprop-fit") as pool:
+                    for future in [pool.submit(lane, ix) for ix in lanes.values()]:
+                        future.result()
+        return results
+
+    def _nested_estimate(
+        self,
+        combiner: _Combiner,
+        outer: list[tuple[int, list[int], str]],
+        preds: list[F64],
+        answer: F64,
+        fold_miss: F64,
+        graph_member: str | None,
+        train_missing: Any,
+    ) -> None:
+        """``validation_`` from the nested predictions, corrected for what the answer gained
+        by being fitted on every given reward.
+
+        Each outer prediction comes from fits that saw (K-1)/K of the labels; the answer saw
+        all of them and is better (the raw nested error was 1.5x the true one, median of the
+        study's rows, 1.9x at 1 % labels). With g_o the outer fold's pipeline (its choice,
+        weights and member fits) applied to the missing rewards and f the answer, the fold
+        error splits as E(g_o - r)^2 = E(f - r)^2 + E(g_o - f)^2 + 2 E(g_o - f)(f - r). The
+        estimate drops the last term: exact when the fold pipelines are the answer plus
+        independent noise (what the missing labels cost them), still pessimistic when they
+        share its bias but more of it, optimistic when the answer carries noise of its own
+        of the same size (a network's initialisation), which the cap bounds: the spread
+        removes at most half of the raw error. ``mse_folds`` (raw) and ``fold_spread`` are
+        reported beside it.
+        """
+        truths = [combiner.rewards[combiner.folds[o]] for o, _, _ in outer]
+        pred, truth = np.concatenate(preds), np.concatenate(truths)
+        sq = (pred - truth) ** 2
+        raw = float(np.mean(sq))
+        spreads = []
+        for (o, inner, c_o), p_o in zip(outer, preds, strict=True):
+            g_o = combiner.predict_missing_fold(
+                c_o, inner, o, fold_miss, graph_member, train_missing
+            )
+            r_in = combiner.rewards[combiner.rows(inner)]
+            g_o = np.clip(g_o, r_in.min(), r_in.max())
+            spreads.append((float(np.mean((g_o - answer) ** 2)) if answer.size else 0.0, p_o.size))
+        spread = sum(s * n for s, n in spreads) / max(sum(n for _, n in spreads), 1)
+        index = np.concatenate([combiner.folds[o] for o, _, _ in outer])
+        self.heldout_ = HeldOutPredictions(index, pred)
+        self.validation_ = {
+            "mse": max(raw - spread, 0.5 * raw),
+            "pearson": pearson(pred, truth),
+            "n": int(pred.size),
+            "folds": len(outer),
+            "mse_folds": raw,
+            "fold_spread": spread,
+        }
+
     @staticmethod
     def _uses(chosen: str, members: tuple[str, ...], combiner: _Combiner, name: str) -> bool:
         if chosen == name:
@@ -477,7 +619,7 @@ class StackedRewards(Estimator):
         rewards: F64,
         fold: IntArray,
         fallback: F64,
-        rng: np.random.Generator,
+        perm: IntArray,
     ) -> F64:
         """TRAIN's out-of-fold predictions at ``fold`` with every other given reward known:
         the graph's weights were learned without the fold, and each part of the fold is
@@ -486,7 +628,7 @@ class StackedRewards(Estimator):
         from rewardprop.solve import harmonic_solve
 
         out = np.empty(fold.size)
-        parts = np.array_split(rng.permutation(fold.size), self.train_subfolds)
+        parts = np.array_split(perm, self.train_subfolds)
         for part in parts:
             known = lab.copy()
             known[fold[part]] = False
@@ -538,6 +680,46 @@ class StackedRewards(Estimator):
         )
 
 
+def _n_threads(n_jobs: int, n_tasks: int) -> int:
+    """``n_jobs`` threads (-1: one per usable core), at most one per task."""
+    if n_jobs == -1:
+        try:
+            cores = len(os.sched_getaffinity(0))
+        except AttributeError:  # pragma: no cover - not on Linux
+            cores = os.cpu_count() or 1
+        n_jobs = cores
+    return max(1, min(n_jobs, n_tasks))
+
+
+class _ThreadWarnings:
+    """Collect warnings per thread (``warnings.catch_warnings(record=True)`` is one global
+    list: two threads' fits would mix their warnings, and their order would depend on timing)."""
+
+    def __init__(self) -> None:
+        self._local = threading.local()
+
+    def start(self) -> None:
+        self._local.log = []
+
+    def stop(self) -> list[warnings.WarningMessage]:
+        log: list[warnings.WarningMessage] = getattr(self._local, "log", [])
+        self._local.log = None
+        return log
+
+    def show(
+        self,
+        message: Warning | str,
+        category: type[Warning],
+        filename: str,
+        lineno: int,
+        file: Any = None,
+        line: str | None = None,
+    ) -> None:
+        log = getattr(self._local, "log", None)
+        if log is not None:
+            log.append(warnings.WarningMessage(message, category, filename, lineno, file, line))
+
+
 class _Combiner:
     """The candidates, fitted and scored on out-of-fold predictions by fold numbers."""
 
@@ -559,6 +741,8 @@ class _Combiner:
         self.n_solves = 0
         self.n_unreachable = 0  # solves that left nodes without a path to a known value
         self._cache: dict[tuple[str, tuple[int, ...], int], F64] = {}
+        # the residuals of the stack fitted on some folds, propagated on a fold's graph
+        self._fields: dict[tuple[tuple[int, ...], int], F64] = {}
 
     def rows(self, fold_ids: Sequence[int]) -> IntArray:
         return np.concatenate([self.folds[i] for i in fold_ids])
@@ -601,7 +785,9 @@ class _Combiner:
                 known[rows] = True
                 resid = np.zeros(self.lab.size)
                 resid[rows] = self.rewards[rows] - (w @ self.oof[:, rows] + b)
-                out = out + self.solve(self.graphs[test], known, resid)[target]
+                field = self.solve(self.graphs[test], known, resid)
+                self._fields[(tuple(sorted(train_ids)), test)] = field
+                out = out + field[target]
         self._cache[key] = out
         return out
 
@@ -617,8 +803,10 @@ class _Combiner:
         ]
         return float(np.mean(np.concatenate(sq)))
 
-    def predict_missing(self, cand: str, bag: F64) -> F64:
-        """The chosen candidate at the missing rewards, fitted on every fold."""
+    def predict_missing(self, cand: str, bag: F64, final_graph: Any = None) -> F64:
+        """The chosen candidate at the missing rewards, fitted on every fold (the residuals
+        propagated on ``final_graph``, TRAIN's graph from every given reward, when there is
+        one, else averaged over the folds' graphs)."""
         miss = ~self.lab
         if cand in self.members:
             out: F64 = bag[self.members.index(cand), miss]
@@ -630,8 +818,42 @@ class _Combiner:
             rows = self.rows(all_ids)
             resid = np.zeros(self.lab.size)
             resid[rows] = self.rewards[rows] - (w @ self.oof[:, rows] + b)
+            graphs = self.graphs if final_graph is None else [final_graph]
             prop = np.zeros(int(miss.sum()))
-            for g in self.graphs:
-                prop += self.solve(g, self.lab, resid)[miss] / len(self.graphs)
+            for g in graphs:
+                prop += self.solve(g, self.lab, resid)[miss] / len(graphs)
             out = out + prop
+        return out
+
+    def predict_missing_fold(
+        self,
+        cand: str,
+        train_ids: Sequence[int],
+        test: int,
+        fold_miss: F64,
+        graph_member: str | None,
+        train_missing: Any,
+    ) -> F64:
+        """What the candidate fitted on the folds ``train_ids`` predicts at the missing rewards
+        from the member fits that did not see fold ``test`` (TRAIN: fold ``test``'s graph
+        re-solved with every given reward, as its out-of-fold predictions nearly are)."""
+
+        def member(m: int) -> F64:
+            if self.members[m] == graph_member:
+                out: F64 = train_missing(test)
+                return out
+            fold: F64 = fold_miss[m, test]
+            return fold
+
+        if cand in self.members:
+            return member(self.members.index(cand))
+        w, b = self.weights(train_ids)
+        out = np.full(fold_miss.shape[-1], b)
+        for m in np.flatnonzero(w > 0):
+            out = out + w[m] * member(int(m))
+        if cand == STACK_GRAPH:
+            key = (tuple(sorted(train_ids)), test)
+            if key not in self._fields:
+                self.predict_fold(cand, train_ids, test)
+            out = out + self._fields[key][~self.lab]
         return out

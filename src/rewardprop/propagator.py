@@ -93,7 +93,7 @@ PARAMETERS: dict[str, list[Constraint]] = {
     "exact": [BOOL],
     "slice_size": [NONE, *positive_int(2)],
     "validation_fraction": FRACTION,
-    "validation_folds": positive_int(1),
+    "validation_folds": positive_int(0),
     "tol": [Interval(numbers.Real, 0.0, 1.0, closed="neither")],
     "neighbours": [Options(BACKENDS)],
     "fit_rounds": positive_int(0),
@@ -141,7 +141,8 @@ class RewardPropagator(Estimator):
         At most this many folds of that size are solved for the estimate, fewer once 5,000
         labels have been held out (5 x 0.2: every label is held out once). On real data one
         error in a hundred carries 40 % of the squared error, so a small fold tends to
-        under-estimate; the folds reuse the fitted graph and warm-start the solver.
+        under-estimate; the folds reuse the fitted graph and warm-start the solver. 0 solves
+        none: the held-out labels then only stop the fit early (no ``validation_``).
     tol : float, default 1e-8
         Relative residual at which the solve stops.
     neighbours : {"auto", "flat", "hnsw", "ivf", "torch"}, default "auto"

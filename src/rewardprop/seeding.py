@@ -3,8 +3,14 @@
 from __future__ import annotations
 
 import random
+import threading
 
 import numpy as np
+
+#: torch's global generator is shared by every thread: a seeded network construction
+#: (``torch.manual_seed`` then the layers) holds this lock, and so does any construction that
+#: draws from it, so fits in parallel threads get the same weights as one after another
+TORCH_RNG_LOCK = threading.RLock()
 
 
 def make_rng(seed: int | np.random.Generator | None) -> np.random.Generator:

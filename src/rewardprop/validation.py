@@ -89,8 +89,9 @@ class HeldOut:
 
     def folds(self, max_folds: int) -> list[I64]:
         """Fold 0 (the fit's own hold-out), then further folds of the same size from the
-        training labels, only while the held-out labels are too few for a stable estimate."""
-        if not self.n_val:
+        training labels, only while the held-out labels are too few for a stable estimate
+        (none with ``max_folds`` 0)."""
+        if not self.n_val or max_folds < 1:
             return []
         rest = self.order[self.n_val :]
         n = self.n_val

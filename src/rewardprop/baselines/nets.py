@@ -7,6 +7,8 @@ from dataclasses import dataclass
 import numpy as np
 import numpy.typing as npt
 
+from rewardprop.seeding import TORCH_RNG_LOCK
+
 F64 = npt.NDArray[np.float64]
 
 
@@ -67,7 +69,6 @@ def train_mlp(
 
     cfg = config or MLPConfig()
     rng = np.random.default_rng(seed)
-    torch.manual_seed(seed)
     n = X.shape[0]
     w = np.ones(n) if sample_weight is None else np.asarray(sample_weight, dtype=np.float64)
     if validation is None:
@@ -85,10 +86,12 @@ def train_mlp(
     sd = sd if sd > 0 else 1.0
     layers: list[torch.nn.Module] = []
     width = X.shape[1]
-    for _ in range(cfg.depth):
-        layers += [torch.nn.Linear(width, cfg.hidden), torch.nn.ReLU()]
-        width = cfg.hidden
-    layers.append(torch.nn.Linear(width, 1))
+    with TORCH_RNG_LOCK:
+        torch.manual_seed(seed)
+        for _ in range(cfg.depth):
+            layers += [torch.nn.Linear(width, cfg.hidden), torch.nn.ReLU()]
+            width = cfg.hidden
+        layers.append(torch.nn.Linear(width, 1))
     net = torch.nn.Sequential(*layers)
     opt = torch.optim.Adam(net.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
     Xt = torch.as_tensor(np.asarray(X, dtype=np.float32))

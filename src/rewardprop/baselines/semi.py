@@ -14,7 +14,7 @@ from rewardprop.data.transitions import Transitions
 from rewardprop.errors import DegenerateInputWarning
 from rewardprop.estimator import SEED, Constraint, Interval, Types, positive_int
 from rewardprop.metrics import location_scale
-from rewardprop.seeding import make_rng
+from rewardprop.seeding import TORCH_RNG_LOCK, make_rng
 
 
 class GaussianLP(BaselineModel):
@@ -167,7 +167,6 @@ class PhiGCN(BaselineModel):
     def _fit_predict(self, X: F64, rewards: F64, lab: np.ndarray, t: Transitions) -> F64:
         import torch
 
-        torch.manual_seed(self.random_state)
         n = X.shape[0]
         ids = t.episode_ids()
         src = np.flatnonzero(ids[1:] == ids[:-1])
@@ -187,8 +186,10 @@ class PhiGCN(BaselineModel):
         y = torch.as_tensor(((rewards[lab] - mu) / sd).astype(np.float32))
         lab_t = torch.as_tensor(np.flatnonzero(lab))
         Xt = torch.as_tensor(np.asarray(X, dtype=np.float32))
-        w1 = torch.nn.Linear(X.shape[1], self.hidden)
-        w2 = torch.nn.Linear(self.hidden, 1)
+        with TORCH_RNG_LOCK:
+            torch.manual_seed(self.random_state)
+            w1 = torch.nn.Linear(X.shape[1], self.hidden)
+            w2 = torch.nn.Linear(self.hidden, 1)
         opt = torch.optim.Adam([*w1.parameters(), *w2.parameters()], lr=self.lr)
         ei, ej = torch.as_tensor(e_i), torch.as_tensor(e_j)
 

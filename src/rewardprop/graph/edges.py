@@ -18,6 +18,7 @@ import numpy.typing as npt
 import scipy.sparse as sp
 
 from rewardprop.errors import InputError
+from rewardprop.seeding import TORCH_RNG_LOCK
 
 F64 = npt.NDArray[np.float64]
 NORMS = (1.0, 1.5, 2.0, 2.5, float("inf"))
@@ -188,11 +189,12 @@ class MLPEnergy:
 
         gen = torch.Generator().manual_seed(seed)
         self.n_factors = n_factors
-        self.net = torch.nn.Sequential(
-            torch.nn.Linear(n_factors, hidden, dtype=torch.float64),
-            torch.nn.ReLU(),
-            torch.nn.Linear(hidden, 1, dtype=torch.float64),
-        )
+        with TORCH_RNG_LOCK:  # the layers' default init draws from the global generator
+            self.net = torch.nn.Sequential(
+                torch.nn.Linear(n_factors, hidden, dtype=torch.float64),
+                torch.nn.ReLU(),
+                torch.nn.Linear(hidden, 1, dtype=torch.float64),
+            )
         with torch.no_grad():
             for layer in self.net:
                 if isinstance(layer, torch.nn.Linear):
