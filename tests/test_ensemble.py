@@ -75,17 +75,18 @@ def test_given_rewards_bit_for_bit_and_range(
 
 
 def test_choice_weights_and_estimate_are_reported(fitted: StackedRewards) -> None:
-    candidates = {"train", "mlp", "phi_gcn", STACK, STACK_GRAPH}
+    members = ("train", "train/stop", "mlp", "phi_gcn")
+    candidates = {*members, STACK, STACK_GRAPH}
     assert set(fitted.cv_mse_) == candidates
     assert fitted.chosen_ == min(fitted.cv_mse_, key=fitted.cv_mse_.__getitem__)
     if fitted.chosen_ in (STACK, STACK_GRAPH):
-        assert set(fitted.weights_) == {"train", "mlp", "phi_gcn", "intercept"}
-        assert all(fitted.weights_[m] >= 0 for m in ("train", "mlp", "phi_gcn"))
+        assert set(fitted.weights_) == {*members, "intercept"}
+        assert all(fitted.weights_[m] >= 0 for m in members)
     v = fitted.validation_
     assert v["n"] == int(fitted.labelled_.sum()) and v["folds"] == 3
     assert np.isfinite(v["mse"]) and v["mse"] > 0 and -1 <= v["pearson"] <= 1
     d = fitted.diagnostics_
-    assert d["fits"] == 9 and d["n_folds"] == 3 and "degraded" not in d
+    assert d["fits"] == 12 and d["n_folds"] == 3 and "degraded" not in d
     assert {"fit train", "fit mlp", "fit phi_gcn", "combine", "total"} <= set(d["seconds"])
     json.dumps({k: v for k, v in d.items() if k != "outer_folds"})
 
@@ -135,8 +136,12 @@ def test_held_out_folds_never_score_labels_used_to_fit_or_weight(
         matches = [k for k, f in enumerate(folds) if np.array_equal(hidden, f)]
         assert len(matches) == 1, f"{name} hid labels that are not one fold"
         per_member.setdefault(name, []).append(matches[0])
-    assert {m: sorted(ks) for m, ks in per_member.items()} == {m: [0, 1, 2] for m in members}
-    assert len(refits) <= len(members) and len(set(refits)) == len(refits)
+    # (recorded by method: train and train/stop are both "train")
+    bases = [ensemble.split_member(m)[0] for m in members]
+    expected = {b: sorted([0, 1, 2] * bases.count(b)) for b in bases}
+    assert {m: sorted(ks) for m, ks in per_member.items()} == expected
+    assert len(refits) <= len(members)
+    assert all(refits.count(b) <= bases.count(b) for b in refits)  # at most one per member
     for m, per_fold in enumerate(est.member_labels_seen_):
         for k, seen_idx in enumerate(per_fold):
             assert np.intersect1d(seen_idx, folds[k]).size == 0, members[m]
@@ -284,7 +289,8 @@ def test_no_out_of_fold_prediction_depends_on_its_own_reward(
 
 
 def test_a_slow_graph_gets_no_extra_solves(monkeypatch: pytest.MonkeyPatch) -> None:
-    monkeypatch.setattr(ensemble, "SLOW_SOLVE_SECONDS", -1.0)  # every solve counts as slow
+    # the fixture's graphs are small enough to factorise: every such solve counts as slow
+    monkeypatch.setattr(ensemble, "SLOW_FACTORISATION", -1)
     t, _ = smooth_dataset(n=200, label_ratio=0.3, seed=8)
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")

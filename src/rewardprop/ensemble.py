@@ -14,9 +14,10 @@ reward gets an out-of-fold (OOF) prediction from every member. Candidates for th
 Each candidate is scored by K-fold cross-validation over the OOF predictions (its weights
 fitted on K-1 folds, scored on the remaining one; the graph of the fold's own TRAIN fit),
 and the lowest error wins. The unlabelled rewards come from each member fitted once more on
-every given reward (the super learner's refit; TRAIN instead re-solves each fold's graph
-with every given reward and averages), combined as the chosen candidate says, then clipped
-to the range of the given rewards.
+every given reward (the super learner's refit), combined as the chosen candidate says, then
+clipped to the range of the given rewards. TRAIN takes part twice: fitted on every label it
+is given (``train``) and early-stopped on a hold-out of them (``train/stop``, TRAIN's own
+default); the data decide which is better.
 
 The held-out estimate is nested: for each outer fold o the choice and the weights are made
 from the other folds alone (by the same cross-validation among them) and scored on fold o,
@@ -28,10 +29,9 @@ solved ``train_subfolds`` times, each time with one part of the fold hidden and 
 the given rewards known, so they see nearly the label density of the final solve; no
 prediction ever uses its own label.
 
-Cost: K + 1 fits of every member (K for TRAIN), and K * train_subfolds + K^2 + 2K sparse
-solves. With the
-defaults (K = 3, three members) about 17-30 s at 10,000 transitions on a 2-core machine at
-one thread (Phi_GCN's fits take about 40 % of it). Beyond
+Cost: K + 1 fits of every member used, and about 2K * train_subfolds + K^2 + 3K sparse
+solves; the fits run in threads, one lane per member (``n_jobs``), with the same answer for
+any thread count (``bench/results/default_cost.md`` for the seconds). Beyond
 ``max_transitions`` (or with fewer than ``MIN_LABELS`` given rewards) the first member is
 fitted alone with its own held-out estimate, with a warning and a ``diagnostics_["degraded"]``
 entry that says so.
@@ -79,7 +79,7 @@ BoolArray = npt.NDArray[np.bool_]
 IntArray = npt.NDArray[np.int64]
 
 #: the members of the default method
-DEFAULT_MEMBERS = ("train", "mlp", "phi_gcn")
+DEFAULT_MEMBERS = ("train", "train/stop", "mlp", "phi_gcn")
 #: below this many given rewards the folds are too small to weigh members: the first member
 #: is fitted alone
 MIN_LABELS = 30
@@ -87,8 +87,13 @@ MIN_LABELS = 30
 #: linearly (dmc/cheetah-run: 35 s at 20k, 77 s at 40k on 2 cores, so about 95 s here;
 #: ``bench/results/default_accuracy.md``), while TRAIN alone meets the 1M scale limits
 MAX_TRANSITIONS = 50_000
-#: a TRAIN fold fit whose solve took longer than this (seconds) gets no extra solves
-SLOW_SOLVE_SECONDS = 3.0
+#: a TRAIN fold fit whose final solve needed the direct factorisation of more than this many
+#: unknowns gets no extra solves, each of which would factorise again (humanoid-run at 10k:
+#: 78 s each, before the multigrid path made it 0.5-3 s; ``auto`` now factorises only up to
+#: ``solve.DIRECT_LIMIT`` unknowns, so this guards an explicit ``solver="direct"``). A rule on
+#: the solver, not on seconds, so the answer does not depend on the machine's load: it did
+#: when this was a 3 s limit and the fits ran in threads
+SLOW_FACTORISATION = 20_000
 #: the candidates besides the members themselves
 STACK, STACK_GRAPH = "stack", "stack_graph"
 
@@ -96,15 +101,30 @@ STACK, STACK_GRAPH = "stack", "stack_graph"
 #: a member name may end in one of these: with (``+next``) or without (``-next``) the next
 #: state, whatever ``next_observations`` says for the others
 NEXT_SUFFIXES = {"+next": True, "-next": False}
+#: a TRAIN member named ``train/stop`` holds out its default share of the fold's labels to stop
+#: its fit early (as TRAIN alone does); plain ``train`` fits on every label it is given. Which
+#: is better depends on the data (at 10 % labels, mask 0: hammer 0.43 vs 0.64, sweep-into 0.72
+#: vs 0.90 without the hold-out; fish-swim, mask 2, 4.3e-4 vs 5.4e-5 with it), so the default
+#: has both and lets the held-out labels weigh them
+STOP = "/stop"
 
 
 def split_member(name: str) -> tuple[str, bool | None]:
     """``"mlp-next"`` -> ``("mlp", False)``; ``"mlp"`` -> ``("mlp", None)`` (the stack's own
-    ``next_observations``)."""
-    for suffix, flag in NEXT_SUFFIXES.items():
+    ``next_observations``); ``"train/stop+next"`` -> ``("train", True)``."""
+    flag = None
+    for suffix, value in NEXT_SUFFIXES.items():
         if name.endswith(suffix):
-            return name[: -len(suffix)], flag
-    return name, None
+            name, flag = name[: -len(suffix)], value
+            break
+    if name.endswith(STOP):
+        name = name[: -len(STOP)]
+    return name, flag
+
+
+def stops_early(name: str) -> bool:
+    """Whether a member name asks for TRAIN's early-stopped fit (``train/stop``)."""
+    return split_member(name)[0] == "train" and STOP in name
 
 
 def _check_members(value: Any) -> None:
@@ -116,6 +136,8 @@ def _check_members(value: Any) -> None:
             raise ValueError(
                 f"unknown member {name!r}: use a method name, optionally with +next or -next"
             )
+        if STOP in name and split_member(name)[0] != "train":
+            raise ValueError(f"member {name!r}: only train takes {STOP}")
     if len(set(value)) != len(value):
         raise ValueError("members repeat")
 
@@ -137,9 +159,11 @@ class StackedRewards(Estimator):
 
     Parameters
     ----------
-    members : tuple of str, default ("train", "mlp", "phi_gcn")
-        Method names (as for :func:`rewardprop.baselines.make_method`). TRAIN's graph carries
-        the ``stack_graph`` candidate; without ``"train"`` that candidate is left out.
+    members : tuple of str, default ("train", "train/stop", "mlp", "phi_gcn")
+        Method names (as for :func:`rewardprop.baselines.make_method`), optionally ending in
+        ``+next``/``-next``; ``train/stop`` is TRAIN with its fit early-stopped on a hold-out
+        of the labels it is given. The first TRAIN member's graph carries the ``stack_graph``
+        candidate; without one that candidate is left out.
     n_folds : int, default 3
         K: each member is fitted K times, each with one fold of the given rewards hidden.
         At least 3 (the nested estimate cross-validates among the other K-1 folds).
@@ -152,11 +176,12 @@ class StackedRewards(Estimator):
         given reward known, so its OOF predictions see nearly the label density of the
         final solve (1 = the fold fit's own answer, with the whole fold hidden).
     final : {"bag", "refit", "mean"}, default "refit"
-        The missing rewards of the MLP-like members (every member but TRAIN, whose graph is
-        re-solved with every given reward): one more fit on every given reward, the mean of
-        their K fold fits (no extra fit, but each saw only (K-1)/K of the labels), or the mean
-        of both. Measured at 1 % labels (15 tasks x 3 masks): refit 0.90x the bag's MSE
-        (median; 0.53x on coffee-button), at 10 % 0.98x (``bench/results/default_accuracy.md``).
+        The members' missing rewards: one more fit on every given reward, the mean of their K
+        fold fits (no extra fit, but each saw only (K-1)/K of the labels; the first TRAIN
+        member's fold graphs are re-solved with every given reward instead), or the mean of
+        both. Measured at 1 % labels (15 tasks x 3 masks, TRAIN not yet refitted): refit 0.90x
+        the bag's MSE (median; 0.53x on coffee-button), at 10 % 0.98x
+        (``bench/results/default_accuracy.md``).
     max_transitions : int or None, default 50000
         Above this many transitions only the first member is fitted (with its own held-out
         estimate), with a warning; None never degrades.
@@ -249,14 +274,13 @@ class StackedRewards(Estimator):
 
     def _member(self, name: str, seed: int, validation_fraction: float | None) -> Any:
         """A member estimator; ``validation_fraction`` None: a fold fit or refit, which makes
-        no estimate of its own (TRAIN still holds out its default share of the labels to stop
-        its fit early, but solves no estimate folds: without that hold-out its weights grow
-        sharp, dmc/fish-swim at 10 %: 8x the error)."""
+        no estimate of its own (``train/stop`` still holds out TRAIN's default share of the
+        labels to stop its fit early, but solves no estimate folds)."""
         base, flag = split_member(name)
         extra = self.member_params or {}
         if validation_fraction is not None:
             own: dict[str, Any] = {"validation_fraction": validation_fraction}
-        elif base == "train":
+        elif base == "train" and stops_early(name):
             own = {"validation_folds": 0}
         else:
             own = {"validation_fraction": 0.0}
@@ -272,10 +296,10 @@ class StackedRewards(Estimator):
         """The members, less those that repeat an earlier one once ``next_observations`` is
         settled (``mlp-next`` beside ``mlp`` on a dataset without next states)."""
         out: list[str] = []
-        seen: set[tuple[str, bool]] = set()
+        seen: set[tuple[str, bool, bool]] = set()
         for name in self.members:
             base, flag = split_member(name)
-            config = (base, self.next_observations_ if flag is None else flag)
+            config = (base, self.next_observations_ if flag is None else flag, stops_early(name))
             if config not in seen:
                 seen.add(config)
                 out.append(name)
@@ -348,6 +372,10 @@ class StackedRewards(Estimator):
         fold_miss = np.zeros((M, K, int(miss.sum())))
         graphs: list[Any] = []  # TRAIN's graph and answer of each fold fit
         answers: list[F64] = []
+        # every TRAIN member's fold graphs and answers (None: no usable graph)
+        is_train = [split_member(name)[0] == "train" for name in members]
+        t_graphs: list[list[Any]] = [[] for _ in members]
+        t_answers: list[list[F64]] = [[] for _ in members]
         seen: list[list[IntArray]] = [[] for _ in members]
         self._n_subfold_solves = 0
         self._n_solves_unreachable = 0
@@ -374,20 +402,26 @@ class StackedRewards(Estimator):
                 oof[m, fold] = values[fold]
                 bag[m, ~lab] += values[~lab] / K
                 fold_miss[m, k] = values[miss]
-                if name == graph_member:
+                if is_train[m]:
                     graph = getattr(est, "graph_", None)
-                    solve_s = float(est.diagnostics_.get("seconds", {}).get("solve", 0.0))
-                    if graph is not None and solve_s > SLOW_SOLVE_SECONDS:
-                        # an ill-conditioned graph (the exact factorisation at every solve):
-                        # the extra solves would cost minutes, so none is made
+                    n_free = int((~np.asarray(est.labelled_)).sum())
+                    if (
+                        graph is not None
+                        and getattr(est, "solver_", "") == "direct"
+                        and n_free > SLOW_FACTORISATION
+                    ):
+                        # an ill-conditioned graph: the extra solves would cost minutes
                         slow = (
-                            f"TRAIN's solve took {solve_s:.1f} s (> {SLOW_SOLVE_SECONDS:g} s): "
+                            f"TRAIN's solve needed the factorisation of {n_free:,} unknowns: "
                             "no sub-fold solves, no stack_graph candidate, TRAIN's answer "
                             "averaged over its fold fits"
                         )
                         self.diagnostics_["slow_graph"] = slow
-                    graphs.append(None if slow else graph)
-                    answers.append(values)
+                    if name == graph_member:
+                        graphs.append(None if slow else graph)
+                        answers.append(values)
+                    t_graphs[m].append(None if slow else graph)
+                    t_answers[m].append(values)
                     if graph is not None and not slow and self.train_subfolds > 1:
                         t1 = time.perf_counter()
                         oof[m, fold] = self._subfold_oof(
@@ -440,24 +474,22 @@ class StackedRewards(Estimator):
 
         # TRAIN's missing rewards: each fold's graph re-solved with every given reward (the
         # unreachable nodes keep the fold fit's own fallback); computed once, when used
-        resolved: dict[int, F64] = {}
+        resolved: dict[tuple[int, int], F64] = {}
 
-        def train_missing(k: int) -> F64:
-            if k not in resolved:
-                g = graphs[k] if graphs else None
-                resolved[k] = (
-                    answers[k][miss]
-                    if g is None
-                    else combiner.solve(g, lab, rewards, fallback=answers[k])[miss]
+        def train_missing(m: int, k: int) -> F64:
+            if (m, k) not in resolved:
+                g, ans = t_graphs[m][k], t_answers[m][k]
+                resolved[m, k] = (
+                    ans[miss] if g is None else combiner.solve(g, lab, rewards, fallback=ans)[miss]
                 )
-            return resolved[k]
+            return resolved[m, k]
 
         uses_train = graph_member is not None and self._uses(
             chosen, members, combiner, graph_member
         )
         if has_graph and uses_train and self.final != "refit":
             m_t = members.index(str(graph_member))
-            bag[m_t, miss] = np.mean([train_missing(k) for k in all_folds], axis=0)
+            bag[m_t, miss] = np.mean([train_missing(m_t, k) for k in all_folds], axis=0)
         final_graph = None  # the graph of TRAIN fitted on every given reward
         if self.final != "bag":
             todo = [
@@ -480,7 +512,7 @@ class StackedRewards(Estimator):
 
         if outer:
             self._nested_estimate(
-                combiner, outer, preds, out[miss], fold_miss, graph_member, train_missing
+                combiner, outer, preds, out[miss], fold_miss, is_train, train_missing
             )
         if chosen in (STACK, STACK_GRAPH):
             w, b = combiner.weights(list(all_folds))
@@ -561,7 +593,7 @@ class StackedRewards(Estimator):
         preds: list[F64],
         answer: F64,
         fold_miss: F64,
-        graph_member: str | None,
+        is_train: list[bool],
         train_missing: Any,
     ) -> None:
         """``validation_`` from the nested predictions, corrected for what the answer gained
@@ -585,9 +617,7 @@ class StackedRewards(Estimator):
         raw = float(np.mean(sq))
         spreads = []
         for (o, inner, c_o), p_o in zip(outer, preds, strict=True):
-            g_o = combiner.predict_missing_fold(
-                c_o, inner, o, fold_miss, graph_member, train_missing
-            )
+            g_o = combiner.predict_missing_fold(c_o, inner, o, fold_miss, is_train, train_missing)
             r_in = combiner.rewards[combiner.rows(inner)]
             g_o = np.clip(g_o, r_in.min(), r_in.max())
             spreads.append((float(np.mean((g_o - answer) ** 2)) if answer.size else 0.0, p_o.size))
@@ -831,7 +861,7 @@ class _Combiner:
         train_ids: Sequence[int],
         test: int,
         fold_miss: F64,
-        graph_member: str | None,
+        is_train: list[bool],
         train_missing: Any,
     ) -> F64:
         """What the candidate fitted on the folds ``train_ids`` predicts at the missing rewards
@@ -839,8 +869,8 @@ class _Combiner:
         re-solved with every given reward, as its out-of-fold predictions nearly are)."""
 
         def member(m: int) -> F64:
-            if self.members[m] == graph_member:
-                out: F64 = train_missing(test)
+            if is_train[m]:
+                out: F64 = train_missing(m, test)
                 return out
             fold: F64 = fold_miss[m, test]
             return fold

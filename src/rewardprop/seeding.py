@@ -11,6 +11,8 @@ import numpy as np
 #: (``torch.manual_seed`` then the layers) holds this lock, and so does any construction that
 #: draws from it, so fits in parallel threads get the same weights as one after another
 TORCH_RNG_LOCK = threading.RLock()
+#: the same for numpy's global state, which third-party setup code draws from (pyamg)
+NUMPY_RNG_LOCK = threading.RLock()
 
 
 def make_rng(seed: int | np.random.Generator | None) -> np.random.Generator:

@@ -22,6 +22,7 @@ import scipy.sparse.linalg as spla
 from scipy.sparse.csgraph import breadth_first_order, connected_components
 
 from rewardprop.errors import ConvergenceWarning, DegenerateInputWarning, InputError
+from rewardprop.seeding import NUMPY_RNG_LOCK
 
 F64 = npt.NDArray[np.float64]
 BoolArray = npt.NDArray[np.bool_]
@@ -230,13 +231,15 @@ def amg_preconditioner(A: sp.csr_matrix) -> spla.LinearOperator:
     import pyamg
 
     # pyamg's spectral-radius estimate starts from numpy's global random state: seeded here
-    # (and the caller's state restored) so that a seeded run reproduces bit for bit
-    state = np.random.get_state()  # noqa: NPY002
-    try:
-        np.random.seed(0)  # noqa: NPY002
-        ml = pyamg.smoothed_aggregation_solver(A, symmetry="nonsymmetric")
-    finally:
-        np.random.set_state(state)  # noqa: NPY002
+    # (and the caller's state restored) so that a seeded run reproduces bit for bit, under a
+    # lock: the stack's fits solve in parallel threads
+    with NUMPY_RNG_LOCK:
+        state = np.random.get_state()  # noqa: NPY002
+        try:
+            np.random.seed(0)  # noqa: NPY002
+            ml = pyamg.smoothed_aggregation_solver(A, symmetry="nonsymmetric")
+        finally:
+            np.random.set_state(state)  # noqa: NPY002
     return ml.aspreconditioner(cycle="V")
 
 

@@ -1,0 +1,145 @@
+"""What the default method (the stack) costs at the accuracy study's size, serial and threaded.
+
+One run per task, thread count and repeat on the study's 10,000 transitions and its first 10 %
+mask (``common.study_dataset``, ``rewardprop.study.masked_run``): wall seconds, the stack's
+stage seconds (``diagnostics_["seconds"]``, summed over the lanes, so with threads they add up
+to more than the wall time), its answer's MSE on the hidden rewards (the same for any thread
+count) and the peak RSS of this process. Run it on a quiet machine: the figure is the time a
+user waits.
+
+    .venv/bin/python bench/default_cost.py                       # hammer and walker-walk
+    .venv/bin/python bench/default_cost.py --tasks dmc/cheetah-run --n-jobs 1 -1 --repeats 2
+"""
+
+from __future__ import annotations
+
+import argparse
+import resource
+import time
+import warnings
+from pathlib import Path
+from typing import Any
+
+from common import machine_facts, markdown_table, study_dataset
+from rewardprop import DEFAULT_METHOD
+from runner import CsvTable
+
+RESULTS = Path(__file__).parent / "results"
+CSV = RESULTS / "default_cost.csv"
+MD = RESULTS / "default_cost.md"
+TRANSITIONS = 10_000
+STAGES = (
+    "fit train",
+    "sub-fold solves",
+    "fit mlp",
+    "fit phi_gcn",
+    "refit train",
+    "refit mlp",
+    "refit phi_gcn",
+    "combine",
+)
+COLUMNS = (
+    "task",
+    "label_ratio",
+    "seed",
+    "n_jobs",
+    "repeat",
+    "wall_s",
+    *[s.replace(" ", "_") + "_s" for s in STAGES],
+    "mse",
+    "chosen",
+    "peak_rss_gib",
+)
+
+
+def key(row: Any) -> tuple[str, float, int, int, int]:
+    return (
+        row["task"],
+        float(row["label_ratio"]),
+        int(row["seed"]),
+        int(row["n_jobs"]),
+        int(row["repeat"]),
+    )
+
+
+def run_one(task: str, ratio: float, seed: int, n_jobs: int, repeat: int) -> dict[str, Any]:
+    from rewardprop.study import masked_run
+
+    data = study_dataset(task, TRANSITIONS)
+    t0 = time.perf_counter()
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        run = masked_run(data, DEFAULT_METHOD, ratio, seed, params={"n_jobs": n_jobs})
+    wall = time.perf_counter() - t0
+    seconds = run.model.diagnostics_["seconds"]
+    return {
+        "task": task,
+        "label_ratio": ratio,
+        "seed": seed,
+        "n_jobs": n_jobs,
+        "repeat": repeat,
+        "wall_s": round(wall, 2),
+        **{s.replace(" ", "_") + "_s": round(seconds.get(s, 0.0), 2) for s in STAGES},
+        "mse": run.mse,
+        "chosen": run.model.chosen_,
+        "peak_rss_gib": round(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 2**20, 2),
+    }
+
+
+def report(rows: list[dict[str, Any]], command: str) -> None:
+    cols = ["task", "n_jobs", "repeat", "wall_s", *COLUMNS[6:-3], "mse", "chosen"]
+    lines = [
+        "# What the default costs at 10,000 transitions",
+        "",
+        f"Command: `{command}`",
+        "",
+        f"Machine: {machine_facts()}.",
+        "",
+        "Data: each task's study dataset (10,000 transitions), its first 10 % label mask. "
+        "`n_jobs` -1 is one thread per core (the default); stage columns are seconds summed "
+        "over the threads' lanes, so with two threads they add up to more than `wall_s`.",
+        "",
+        *markdown_table(rows, cols),
+        "",
+    ]
+    by: dict[tuple[str, int], list[float]] = {}
+    for r in rows:
+        by.setdefault((str(r["task"]), int(r["n_jobs"])), []).append(float(r["wall_s"]))
+    summary = []
+    for task in dict.fromkeys(str(r["task"]) for r in rows):
+        one, many = by.get((task, 1)), by.get((task, -1))
+        if one and many:
+            summary.append(
+                f"{task}: {min(one):.1f} s serial, {min(many):.1f} s threaded "
+                f"({min(many) / min(one):.2f}x)"
+            )
+    if summary:
+        lines += ["Fastest repeat per setting: " + "; ".join(summary) + ".", ""]
+    MD.write_text("\n".join(lines))
+
+
+def main() -> None:
+    import sys
+
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--tasks", nargs="+", default=["metaworld/hammer-v3", "dmc/walker-walk"])
+    ap.add_argument("--ratio", type=float, default=0.1)
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--n-jobs", nargs="+", type=int, default=[1, -1])
+    ap.add_argument("--repeats", type=int, default=1)
+    args = ap.parse_args()
+    table = CsvTable(CSV, COLUMNS, key=key)
+    done = table.finished_keys()
+    for task in args.tasks:
+        for repeat in range(args.repeats):
+            for n_jobs in args.n_jobs:
+                if (task, args.ratio, args.seed, n_jobs, repeat) in done:
+                    continue
+                row = run_one(task, args.ratio, args.seed, n_jobs, repeat)
+                table.append(row)
+                print(row, flush=True)
+    report(table.read(), " ".join([".venv/bin/python bench/default_cost.py", *sys.argv[1:]]))
+
+
+if __name__ == "__main__":
+    main()
