@@ -127,8 +127,11 @@ def image_dataset(task: str, episodes: int = EPISODES, seed: int = 0) -> Path:
 
 
 # ----------------------------------------------------------------------------------------
-def jobs(kinds: list[str], tasks: list[str], seeds: list[int]) -> list[Job]:
-    """Seed by seed, so that a study stopped early has whole masks."""
+def jobs(
+    kinds: list[str], tasks: list[str], seeds: list[int], methods: list[str] | None = None
+) -> list[Job]:
+    """The quick methods seed by seed, then the stack seed by seed, so that a study stopped
+    early has whole masks; ``methods`` keeps only those grid methods."""
     out: list[Job] = []
     if "pool" in kinds:
         for task in tasks:
@@ -137,12 +140,15 @@ def jobs(kinds: list[str], tasks: list[str], seeds: list[int]) -> list[Job]:
     if "raw" in kinds:  # every pixel, as the paper: 36,864 columns (too slow for the grid)
         out.append(_job(tasks[0], "train", pixels_name(1), 0.1, min(seeds)))
     if "grid" in kinds:
-        for seed in seeds:
-            for task in tasks:
-                for ratio in RATIOS:
-                    for method, obs in GRID:
-                        name = pixels_name(POOL) if obs == "pixels" else obs
-                        out.append(_job(task, method, name, ratio, seed))
+        # the quick methods on every mask first, the stack (minutes a run on pixels) last
+        for group in ([g for g in GRID if g[0] != "stack"], [g for g in GRID if g[0] == "stack"]):
+            for seed in seeds:
+                for task in tasks:
+                    for ratio in RATIOS:
+                        for method, obs in group:
+                            if methods is None or method in methods:
+                                name = pixels_name(POOL) if obs == "pixels" else obs
+                                out.append(_job(task, method, name, ratio, seed))
     return out
 
 
@@ -314,13 +320,17 @@ def main() -> None:
         default=["pool", "raw", "grid", "large"],
         choices=["pool", "raw", "grid", "large"],
     )
+    ap.add_argument(
+        "--methods", nargs="+", choices=sorted({m for m, _ in GRID}), help="grid methods only"
+    )
     args = ap.parse_args()
     RESULTS.mkdir(exist_ok=True)
     if not args.plot_only:
         for task in args.tasks:  # render once, before the workers fork
             image_dataset(task)
         done_keys = TABLE.finished_keys()
-        todo = [j for j in jobs(args.jobs, args.tasks, args.seeds) if key(j) not in done_keys]
+        todo = jobs(args.jobs, args.tasks, args.seeds, args.methods)
+        todo = [j for j in todo if key(j) not in done_keys]
         print(f"{len(todo)} runs to do", flush=True)
         t0 = time.perf_counter()
         count = 0
