@@ -223,14 +223,18 @@ def _default_section(
             if d.get("heldout_mse_folds") not in (None, "", "nan") and float(d["true_mse"]) > 0
         ]
         if raw:
-            by_ratio = defaultdict(list)
-            for d, a in zip(held, r, strict=False):
-                by_ratio[float(d["label_ratio"])].append(a)
+            by_ratio: dict[float, list[float]] = defaultdict(list)
+            for d in held:
+                est, true = float(d["heldout_mse"]), float(d["true_mse"])
+                if np.isfinite(est) and true > 0:
+                    by_ratio[float(d["label_ratio"])].append(est / true)
             lines += [
                 f"Before the correction for the refit (the fold fits' own nested error): median "
                 f"{np.median(raw):.2f}, 10-90 % {np.quantile(raw, 0.1):.2f}-"
                 f"{np.quantile(raw, 0.9):.2f}. Corrected, per label ratio: "
-                + ", ".join(f"{100 * k:g} % {np.median(v):.2f}" for k, v in sorted(by_ratio.items()))
+                + ", ".join(
+                    f"{100 * k:g} % {np.median(v):.2f}" for k, v in sorted(by_ratio.items())
+                )
                 + ".",
                 "",
             ]

@@ -75,7 +75,7 @@ def test_given_rewards_bit_for_bit_and_range(
 
 
 def test_choice_weights_and_estimate_are_reported(fitted: StackedRewards) -> None:
-    members = ("train", "train/stop", "mlp", "phi_gcn")
+    members = ("train", "mlp", "phi_gcn")
     candidates = {*members, STACK, STACK_GRAPH}
     assert set(fitted.cv_mse_) == candidates
     assert fitted.chosen_ == min(fitted.cv_mse_, key=fitted.cv_mse_.__getitem__)
@@ -86,7 +86,7 @@ def test_choice_weights_and_estimate_are_reported(fitted: StackedRewards) -> Non
     assert v["n"] == int(fitted.labelled_.sum()) and v["folds"] == 3
     assert np.isfinite(v["mse"]) and v["mse"] > 0 and -1 <= v["pearson"] <= 1
     d = fitted.diagnostics_
-    assert d["fits"] == 12 and d["n_folds"] == 3 and "degraded" not in d
+    assert d["fits"] == 9 and d["n_folds"] == 3 and "degraded" not in d
     assert {"fit train", "fit mlp", "fit phi_gcn", "combine", "total"} <= set(d["seconds"])
     json.dumps({k: v for k, v in d.items() if k != "outer_folds"})
 
@@ -140,8 +140,7 @@ def test_held_out_folds_never_score_labels_used_to_fit_or_weight(
     bases = [ensemble.split_member(m)[0] for m in members]
     expected = {b: sorted([0, 1, 2] * bases.count(b)) for b in bases}
     assert {m: sorted(ks) for m, ks in per_member.items()} == expected
-    assert len(refits) <= len(members)
-    assert all(refits.count(b) <= bases.count(b) for b in refits)  # at most one per member
+    assert len(refits) <= len(members) - 1 and "train" not in refits  # TRAIN is re-solved
     for m, per_fold in enumerate(est.member_labels_seen_):
         for k, seen_idx in enumerate(per_fold):
             assert np.intersect1d(seen_idx, folds[k]).size == 0, members[m]
@@ -360,4 +359,31 @@ def test_members_with_and_without_the_next_state() -> None:
     assert est2.diagnostics_["members"] == ["train", "mlp"]
     with pytest.raises(InputError) as info:
         StackedRewards(members=("train", "mlp+nxt")).fit(t)
+    assert info.value.field == "members"
+
+
+def test_an_early_stopped_train_member(monkeypatch: pytest.MonkeyPatch) -> None:
+    got: list[tuple[str, dict[str, Any]]] = []
+    real = ensemble.make_method
+
+    def spy(name: str, **params: Any) -> Any:
+        got.append((name, params))
+        return real(name, **params)
+
+    monkeypatch.setattr(ensemble, "make_method", spy)
+    t, _ = smooth_dataset(n=200, label_ratio=0.3, seed=5)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        est = fast(members=("train", "train/stop", "mlp")).fit(t)
+    trains = [p for name, p in got if name == "train"]
+    # train/stop keeps TRAIN's own hold-out (to stop its fit) but solves no estimate folds;
+    # its 3 fold fits, and a refit when the answer uses it
+    stopped = [p for p in trains if p.get("validation_folds") == 0]
+    assert len(stopped) in (3, 4) and all("validation_fraction" not in p for p in stopped)
+    assert sum(p.get("validation_fraction") == 0.0 for p in trains) == 3
+    assert {"train", "train/stop", "mlp"} <= set(est.cv_mse_)
+    lab = t.labelled_mask
+    np.testing.assert_array_equal(est.transduction_[lab], np.asarray(t.rewards)[lab])
+    with pytest.raises(InputError) as info:
+        StackedRewards(members=("mlp/stop",)).fit(t)
     assert info.value.field == "members"

@@ -14,10 +14,11 @@ reward gets an out-of-fold (OOF) prediction from every member. Candidates for th
 Each candidate is scored by K-fold cross-validation over the OOF predictions (its weights
 fitted on K-1 folds, scored on the remaining one; the graph of the fold's own TRAIN fit),
 and the lowest error wins. The unlabelled rewards come from each member fitted once more on
-every given reward (the super learner's refit), combined as the chosen candidate says, then
-clipped to the range of the given rewards. TRAIN takes part twice: fitted on every label it
-is given (``train``) and early-stopped on a hold-out of them (``train/stop``, TRAIN's own
-default); the data decide which is better.
+every given reward (the super learner's refit; the first TRAIN member instead re-solves each
+fold's graph with every given reward, and averages), combined as the chosen candidate says,
+then clipped to the range of the given rewards. A member ``train/stop`` (not in the default)
+is TRAIN with its fit early-stopped on a hold-out of the labels it is given, as TRAIN alone
+is; the default's ``train`` fits on every label it is given.
 
 The held-out estimate is nested: for each outer fold o the choice and the weights are made
 from the other folds alone (by the same cross-validation among them) and scored on fold o,
@@ -79,7 +80,7 @@ BoolArray = npt.NDArray[np.bool_]
 IntArray = npt.NDArray[np.int64]
 
 #: the members of the default method
-DEFAULT_MEMBERS = ("train", "train/stop", "mlp", "phi_gcn")
+DEFAULT_MEMBERS = ("train", "mlp", "phi_gcn")
 #: below this many given rewards the folds are too small to weigh members: the first member
 #: is fitted alone
 MIN_LABELS = 30
@@ -102,10 +103,11 @@ STACK, STACK_GRAPH = "stack", "stack_graph"
 #: state, whatever ``next_observations`` says for the others
 NEXT_SUFFIXES = {"+next": True, "-next": False}
 #: a TRAIN member named ``train/stop`` holds out its default share of the fold's labels to stop
-#: its fit early (as TRAIN alone does); plain ``train`` fits on every label it is given. Which
-#: is better depends on the data (at 10 % labels, mask 0: hammer 0.43 vs 0.64, sweep-into 0.72
-#: vs 0.90 without the hold-out; fish-swim, mask 2, 4.3e-4 vs 5.4e-5 with it), so the default
-#: has both and lets the held-out labels weigh them
+#: its fit early (as TRAIN alone does); plain ``train`` fits on every label it is given. TRAIN
+#: alone at 10 % labels, mask 0: hammer 0.43 vs 0.64, sweep-into 0.72 vs 0.90 without the
+#: hold-out; fish-swim, mask 2, 4.3e-4 vs 5.4e-5 with it. The stack with both (and both
+#: refitted) was 0.22x the default's MSE on fish-swim but 1.16x on hammer at 10 % and 1.9x at
+#: 1 %, at 1.6x the cost: not in the default
 STOP = "/stop"
 
 
@@ -159,7 +161,7 @@ class StackedRewards(Estimator):
 
     Parameters
     ----------
-    members : tuple of str, default ("train", "train/stop", "mlp", "phi_gcn")
+    members : tuple of str, default ("train", "mlp", "phi_gcn")
         Method names (as for :func:`rewardprop.baselines.make_method`), optionally ending in
         ``+next``/``-next``; ``train/stop`` is TRAIN with its fit early-stopped on a hold-out
         of the labels it is given. The first TRAIN member's graph carries the ``stack_graph``
@@ -176,12 +178,11 @@ class StackedRewards(Estimator):
         given reward known, so its OOF predictions see nearly the label density of the
         final solve (1 = the fold fit's own answer, with the whole fold hidden).
     final : {"bag", "refit", "mean"}, default "refit"
-        The members' missing rewards: one more fit on every given reward, the mean of their K
-        fold fits (no extra fit, but each saw only (K-1)/K of the labels; the first TRAIN
-        member's fold graphs are re-solved with every given reward instead), or the mean of
-        both. Measured at 1 % labels (15 tasks x 3 masks, TRAIN not yet refitted): refit 0.90x
-        the bag's MSE (median; 0.53x on coffee-button), at 10 % 0.98x
-        (``bench/results/default_accuracy.md``).
+        The missing rewards of every member but the first TRAIN one (whose fold graphs are
+        re-solved with every given reward): one more fit on every given reward, the mean of
+        their K fold fits (no extra fit, but each saw only (K-1)/K of the labels), or the mean
+        of both. Measured at 1 % labels (15 tasks x 3 masks): refit 0.90x the bag's MSE
+        (median; 0.53x on coffee-button), at 10 % 0.98x (``bench/results/default_accuracy.md``).
     max_transitions : int or None, default 50000
         Above this many transitions only the first member is fitted (with its own held-out
         estimate), with a warning; None never degrades.
@@ -487,15 +488,14 @@ class StackedRewards(Estimator):
         uses_train = graph_member is not None and self._uses(
             chosen, members, combiner, graph_member
         )
-        if has_graph and uses_train and self.final != "refit":
+        if has_graph and uses_train:
             m_t = members.index(str(graph_member))
             bag[m_t, miss] = np.mean([train_missing(m_t, k) for k in all_folds], axis=0)
-        final_graph = None  # the graph of TRAIN fitted on every given reward
         if self.final != "bag":
             todo = [
                 (m, name)
                 for m, name in enumerate(members)
-                if self._uses(chosen, members, combiner, name)
+                if name != graph_member and self._uses(chosen, members, combiner, name)
             ]
             # the fold fits reported their warnings already
             refits = self._run_fits([(name, t) for _, name in todo], seed, keep_warnings=False)
@@ -503,10 +503,8 @@ class StackedRewards(Estimator):
                 full = np.asarray(est.transduction_, dtype=np.float64)[miss]
                 bag[m, miss] = full if self.final == "refit" else 0.5 * (bag[m, miss] + full)
                 seconds[f"refit {name}"] = fit_s
-                if name == graph_member:
-                    final_graph = getattr(est, "graph_", None)
         out = rewards.copy()
-        out[miss] = np.clip(combiner.predict_missing(chosen, bag, final_graph), lo, hi)
+        out[miss] = np.clip(combiner.predict_missing(chosen, bag), lo, hi)
         out[lab] = rewards[lab]
         self.transduction_ = out
 
@@ -833,10 +831,8 @@ class _Combiner:
         ]
         return float(np.mean(np.concatenate(sq)))
 
-    def predict_missing(self, cand: str, bag: F64, final_graph: Any = None) -> F64:
-        """The chosen candidate at the missing rewards, fitted on every fold (the residuals
-        propagated on ``final_graph``, TRAIN's graph from every given reward, when there is
-        one, else averaged over the folds' graphs)."""
+    def predict_missing(self, cand: str, bag: F64) -> F64:
+        """The chosen candidate at the missing rewards, fitted on every fold."""
         miss = ~self.lab
         if cand in self.members:
             out: F64 = bag[self.members.index(cand), miss]
@@ -848,10 +844,9 @@ class _Combiner:
             rows = self.rows(all_ids)
             resid = np.zeros(self.lab.size)
             resid[rows] = self.rewards[rows] - (w @ self.oof[:, rows] + b)
-            graphs = self.graphs if final_graph is None else [final_graph]
             prop = np.zeros(int(miss.sum()))
-            for g in graphs:
-                prop += self.solve(g, self.lab, resid)[miss] / len(graphs)
+            for g in self.graphs:
+                prop += self.solve(g, self.lab, resid)[miss] / len(self.graphs)
             out = out + prop
         return out
 
