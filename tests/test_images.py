@@ -179,3 +179,19 @@ def test_infer_on_pooled_pixels_keeps_every_input_array(
     res = runner.invoke(app, [*args[:-2], "--pixel-pool", "3"])
     assert res.exit_code == 2
     assert "pixel_pool: 3 does not divide the 32 x 32 images of 'pixels'" in res.output
+
+
+def test_the_feature_transform_in_row_blocks_gives_the_same_values(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    import rewardprop.graph.features as features
+
+    t, _ = smooth_dataset(n=97)
+    spec = parse_factor_spec("columns", t.obs_dim, t.act_dim, next_observations=True)
+    layout = build_layout(spec, t.observations, t.actions, t.next_observations)
+    whole = layout.transform(t.observations, t.actions, t.next_observations)
+    monkeypatch.setattr(features, "TRANSFORM_BLOCK_BYTES", 8 * 3)  # rows of 1 or few at a time
+    blocks = layout.transform(t.observations, t.actions, t.next_observations)
+    assert np.array_equal(whole, blocks)
+    expected = (t.observations[:, 1] - layout.mean[1]) / layout.scale[1]
+    assert np.array_equal(whole[:, 1], expected)

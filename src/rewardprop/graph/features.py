@@ -72,9 +72,19 @@ class FeatureLayout:
                     "the factors use next observations but none were given",
                     "pass next_observations",
                 )
-            block = (np.asarray(arr)[:, self.columns[sel]] - self.mean[sel]) / self.scale[sel]
-            out[:, sel] = block
+            a, cols = np.asarray(arr), self.columns[sel]
+            mean, scale = self.mean[sel], self.scale[sel]
+            # in row blocks: the temporaries of one block only (100k pooled pixel rows would
+            # need three more whole float64 copies at once), the same values
+            step = max(1, TRANSFORM_BLOCK_BYTES // (8 * max(1, sel.size)))
+            for lo in range(0, n, step):
+                hi = min(n, lo + step)
+                out[lo:hi, sel] = (a[lo:hi][:, cols] - mean) / scale
         return out
+
+
+#: bytes of float64 temporaries per row block of :meth:`FeatureLayout.transform`
+TRANSFORM_BLOCK_BYTES = 64 << 20
 
 
 _PIXEL_FACTOR = re.compile(r"frame\d+_[rgb]")
