@@ -51,8 +51,11 @@ RESULTS = Path(__file__).parent / "results"
 #: The study's data: ``make-dataset --behaviour replay`` (mostly near-random and medium
 #: episodes, a few good ones), where CRR on the true rewards clearly beats BC.
 BEHAVIOUR = "replay"
-#: Hidden units of CRR's and BC's networks (measured in bench/policy_budget.py --speed).
-HIDDEN_UNITS: tuple[int, ...] = (128, 128)
+#: Hidden units of CRR's and BC's networks. bench/policy_budget.py (policy_budget.md): on
+#: drawer-open CRR on the true rewards plateaus alike with 64x64 (3,494-3,776 from 12,500 to
+#: 20,000 steps) and 128x128 (3,545-3,983 from 15,000 to 22,500), and 64x64 runs 1.5-2x as
+#: many steps/s on one thread as 128x128 and 2-3x as many as d3rlpy's default 256x256.
+HIDDEN_UNITS: tuple[int, ...] = (64, 64)
 
 #: Tasks and their label ratios (the paper's appendix): two Meta-World, two dm_control.
 TASKS: dict[str, float] = {
@@ -85,7 +88,8 @@ COLUMNS = (
 #: Share of each UDS batch drawn from the labelled transitions.
 UDS_LABELLED_FRACTION = 0.5
 #: The budget, from the learning curves of bench/policy_budget.py (policy_budget.md): CRR on
-#: the true rewards stops improving by 20,000 steps on both measured tasks.
+#: the true rewards stops improving by 15,000-20,000 steps and declines slowly after 20,000
+#: (drawer-open, both widths); 20,000 is also the issue's floor.
 STEPS, EVAL_EVERY, EVAL_EPISODES = 20_000, 5_000, 5
 
 
