@@ -118,6 +118,14 @@ def run_curves(args: argparse.Namespace) -> None:
     plot(args)
 
 
+def _columns(
+    rows: list[dict[str, Any]], steps: np.ndarray, names: tuple[str, ...]
+) -> dict[str, np.ndarray]:
+    """Each named column of a run's rows on the ``steps`` axis, NaN where it has no row."""
+    by_step = {float(r["step"]): r for r in rows}
+    return {n: np.array([by_step[s][n] if s in by_step else np.nan for s in steps]) for n in names}
+
+
 def plot(args: argparse.Namespace) -> None:
     """policy_budget_<task>.png: return (and success) against steps for every measured run."""
     from rewardprop.plots import plot_learning_curves
@@ -129,17 +137,13 @@ def plot(args: argparse.Namespace) -> None:
             if r["task"] == task:
                 label = f"{r['algo']} {r['hidden']} b{r['batch_size']} seed {r['seed']}"
                 runs.setdefault(label, []).append(r)
-        longest = max(runs.values(), key=len)
-        steps = np.array([r["step"] for r in longest], dtype=np.float64)
+        # one axis for runs of different lengths: a run is NaN (no point) past its last step
+        steps = np.array(sorted({r["step"] for rs in runs.values() for r in rs}), dtype=float)
         returns, success = {}, {}
         for label, rs in runs.items():
-            if len(rs) != len(longest):
-                continue  # another budget: not on this axis
-            returns[label] = (
-                np.array([r["return_mean"] for r in rs]),
-                np.array([r["return_std"] for r in rs]),
-            )
-            success[label] = np.array([r["success_rate"] for r in rs])
+            cols = _columns(rs, steps, ("return_mean", "return_std", "success_rate"))
+            returns[label] = (cols["return_mean"], cols["return_std"])
+            success[label] = cols["success_rate"]
         plot_learning_curves(
             args.results / f"policy_budget_{task.replace('/', '_')}.png",
             steps,
