@@ -186,19 +186,20 @@ def _state_check(small: list[dict[str, Any]]) -> list[str]:
         for r in MAIN_TABLE.read()
         if r["method"] == "train" and float(r["norm"]) == 2.0 and r["factorization"] == "method1"
     }
-    pairs = [
-        (r["mse"], ref[r["task"], r["label_ratio"], r["seed"]])
-        for r in small
-        if r["method"] == "train" and r["observations"] == "state"
-        and (r["task"], r["label_ratio"], r["seed"]) in ref
-    ]  # fmt: skip
-    if not pairs:
+    worst: dict[str, float] = {}
+    for r in small:
+        k = (r["task"], r["label_ratio"], r["seed"])
+        if r["method"] == "train" and r["observations"] == "state" and k in ref:
+            d = abs(r["mse"] - ref[k]) / ref[k]
+            worst[_short(r["task"])] = max(worst.get(_short(r["task"]), 0.0), d)
+    if not worst:
         return []
-    worst = max(abs(a - b) / b for a, b in pairs)
     return [
-        f"Check: the {len(pairs)} `train (state)` rows so far against the accuracy study's "
-        f"`train` rows on the same tasks, ratios and masks (`reward_accuracy.csv`): largest "
-        f"relative MSE difference {worst:.1e}.",
+        "Check: the `train (state)` rows against the accuracy study's `train` rows on the same "
+        "tasks, ratios and masks (`reward_accuracy.csv`), largest relative MSE difference per "
+        "task: " + ", ".join(f"{t} {v:.1e}" for t, v in worst.items()) + ". (The accuracy "
+        "study's grid rows were made before two solver changes, see its notes; a difference "
+        "of more than 1e-3 is its ill-conditioned solves, e.g. hammer's.)",
         "",
     ]
 
@@ -373,21 +374,21 @@ def _frames_plot(task: str, px: str, n: int = 6) -> bool:
     a, b = np.load(p_px), np.load(p_st)
     hidden = np.flatnonzero(a["hidden"])
     true = a["true"][hidden]
-    order = hidden[np.argsort(true, kind="stable")]
-    picks = order[np.linspace(0, order.size - 1, n).round().astype(int)]
+    # the hidden transition nearest to each of n evenly spaced reward levels (quantiles of a
+    # skewed reward would show mostly one level)
+    levels = np.linspace(true.min(), true.max(), n)
+    picks = hidden[[int(np.argmin(np.abs(true - lv))) for lv in levels]]
     pixels = read_arrays_npz(Path(path), mmap=True)["pixels"]
     plt = _pyplot()
-    fig, axes = plt.subplots(1, n, figsize=(2.2 * n, 2.8))
+    fig, axes = plt.subplots(1, n, figsize=(2.3 * n, 3.3))
     for ax, i in zip(axes, picks, strict=True):
         frame = np.asarray(pixels[i, 6:9]).transpose(1, 2, 0)  # the newest of the 3 frames
         ax.imshow(frame)
         ax.set_axis_off()
         ax.set_title(
-            f"#{i}\ntrue {a['true'][i]:.3g}\npixels {a['pred'][i]:.3g}\nstate {b['pred'][i]:.3g}",
+            f"{_short(task)} #{i}\ntrue {a['true'][i]:.3g}\nTRAIN pixels {a['pred'][i]:.3g}"
+            f"\nTRAIN state {b['pred'][i]:.3g}",
             fontsize=8,
         )
-    fig.suptitle(
-        f"{_short(task)}: hidden rewards, TRAIN from pixels and from the state", fontsize=9
-    )
     save_figure(fig, FRAMES_PNG)
     return True
