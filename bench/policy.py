@@ -358,7 +358,9 @@ def main(argv: list[str] | None = None) -> int:
     if args.markdown_only:
         rows = results_table(csv_path).read()
     else:
-        # seed-major: a study stopped early holds whole seeds of every task and method
+        # seed-major, then method-major: a study stopped early holds whole seeds, and the
+        # oracle, BC and UDS of every task come first (the check that the study can rank
+        # rewards at all)
         jobs = [
             Job(
                 t,
@@ -372,8 +374,8 @@ def main(argv: list[str] | None = None) -> int:
                 args.device,
             )
             for s in args.seeds
-            for t in args.tasks
             for m in args.methods
+            for t in args.tasks
         ]
         rows = run_study(jobs, max(1, args.workers), csv_path)
     from policy_report import plot_curves, write_markdown
