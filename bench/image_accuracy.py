@@ -261,33 +261,36 @@ def run_large(seed: int = 0, keep: bool = False) -> dict[str, Any]:
     """The 100k pixel row: ``rewardprop mask``, ``infer --observations pixels --factors
     pixels`` (the default method, which fits TRAIN alone beyond 50,000 transitions) and
     ``score``, each a separate process; peak RSS of ``infer`` from ``/usr/bin/time -v``."""
-    src = image_dataset(LARGE_TASK, LARGE_EPISODES, seed)
+    exe = str(Path(sys.executable).with_name("rewardprop"))
+    env = dict(os.environ, OMP_NUM_THREADS="1")
+    src = image_path(LARGE_TASK, LARGE_EPISODES, seed)
+    if not src.exists():  # rendered by make-dataset, whose card keeps the generation time
+        src.parent.mkdir(parents=True, exist_ok=True)
+        _run(
+            [exe, "make-dataset", LARGE_TASK, str(src), "--episodes", str(LARGE_EPISODES),
+             "--seed", str(seed), "--pixels", str(SIZE), "--threads", "1"],
+            env,
+        )  # fmt: skip
     work = IMAGE_DATA / "large"
     work.mkdir(parents=True, exist_ok=True)
     masked, truth = work / "masked.npz", work / "truth.npz"
     filled, report = work / "filled.npz", work / "infer_report.json"
-    exe = str(Path(sys.executable).with_name("rewardprop"))
-    env = dict(os.environ, OMP_NUM_THREADS="1")
     for p in (masked, truth, filled, report):
         p.unlink(missing_ok=True)
-    subprocess.run(
+    _run(
         [exe, "mask", str(src), str(masked), "--ratio", str(LARGE_RATIO), "--seed", str(seed),
          "--truth", str(truth)],
-        check=True, env=env,
+        env,
     )  # fmt: skip
-    proc = subprocess.run(
+    proc = _run(
         ["/usr/bin/time", "-v", exe, "infer", str(masked), str(filled), "--observations",
          "pixels", "--factors", "pixels", "--pixel-pool", str(POOL), "--no-intervals",
          "--threads", "1", "--report", str(report)],
-        check=True, env=env, capture_output=True, text=True,
+        env,
     )  # fmt: skip
-    print(proc.stdout[-3000:], flush=True)
     peak_kib = int(re.search(r"Maximum resident set size \(kbytes\): (\d+)", proc.stderr)[1])  # type: ignore[index]
     wall = re.search(r"Elapsed \(wall clock\) time \(h:mm:ss or m:ss\): ([\d:.]+)", proc.stderr)
-    score = subprocess.run(
-        [exe, "score", str(filled), str(truth), "--json"],
-        check=True, env=env, capture_output=True, text=True,
-    )  # fmt: skip
+    score = _run([exe, "score", str(filled), str(truth), "--json"], env)
     scored = json.loads(score.stdout)
     rep = json.loads(report.read_text())
     (RESULTS / "image_accuracy_large_report.json").write_text(
@@ -309,6 +312,18 @@ def run_large(seed: int = 0, keep: bool = False) -> dict[str, Any]:
         "seconds": round(float(rep["seconds"]["total"]), 3),
         "peak_rss_gib": round(peak_kib / 2**20, 3),
     }
+
+
+def _run(cmd: list[str], env: dict[str, str]) -> subprocess.CompletedProcess[str]:
+    """Run a command; print its output tail, and on failure its error output, then raise."""
+    t0 = time.perf_counter()
+    proc = subprocess.run(cmd, env=env, capture_output=True, text=True, check=False)
+    name = " ".join(cmd[:4])
+    print(f"{name} ... ({time.perf_counter() - t0:.0f} s)\n{proc.stdout[-3000:]}", flush=True)
+    if proc.returncode != 0:
+        print(proc.stderr[-5000:], file=sys.stderr, flush=True)
+        raise RuntimeError(f"{name} failed with exit status {proc.returncode}")
+    return proc
 
 
 def main() -> None:

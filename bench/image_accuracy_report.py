@@ -294,6 +294,7 @@ def _cost_section(small: list[dict[str, Any]], names: list[tuple[str, str]]) -> 
                 {
                     "method": _label(m, o),
                     "runs": len(rs),
+                    "seconds median": float(np.median([r["seconds"] for r in rs])),
                     "seconds mean": _mean(rs, "seconds"),
                     "seconds max": max(r["seconds"] for r in rs),
                     "peak_rss_gib max": max(r["peak_rss_gib"] for r in rs),
@@ -301,7 +302,18 @@ def _cost_section(small: list[dict[str, Any]], names: list[tuple[str, str]]) -> 
             )
     if not table:
         return []
-    return ["## Cost per run (10,000 transitions)", "", *markdown_table(table, list(table[0])), ""]
+    note = (
+        "Wall seconds of the fit on a machine shared with other studies (load 5-9 on 2 "
+        "cores during these runs), so the median says more than the mean or the maximum."
+    )
+    return [
+        "## Cost per run (10,000 transitions)",
+        "",
+        note,
+        "",
+        *markdown_table(table, list(table[0])),
+        "",
+    ]
 
 
 def _large_section(rows: list[dict[str, Any]]) -> list[str]:
