@@ -21,7 +21,9 @@ import policy  # noqa: E402  (bench/ is not a package)
 from common import DATA, STUDY_TRANSITIONS  # noqa: E402
 
 TASK = "metaworld/drawer-open-v3"
-METHODS = ("oracle", "train", rewardprop.DEFAULT_METHOD, "zero", "bc")
+#: the default of ``infer`` (the stack, K + 1 fits of three members) runs the same code path as
+#: ``train`` (``policy_rewards``) and would triple this test's time: it is left to the study
+METHODS = ("oracle", "train", "zero", "bc")
 
 
 def test_defaults_run_the_committed_study() -> None:
@@ -80,12 +82,12 @@ def test_policy_study_end_to_end(tmp_path: Path) -> None:
 
     results, data = tmp_path / "results", tmp_path / "data"
     out = _run(results=results, data=data)
-    assert "0 of 5 runs already in" in out
+    assert "0 of 4 runs already in" in out
 
     with (results / "policy.csv").open(newline="") as fh:
         rows = list(csv.DictReader(fh))
     assert [r["reward_method"] for r in rows] == list(METHODS)
-    assert [r["algo"] for r in rows] == ["crr", "crr", "crr", "crr", "bc"]
+    assert [r["algo"] for r in rows] == ["crr", "crr", "crr", "bc"]
     assert {(r["task"], r["seed"], r["steps"]) for r in rows} == {(TASK, "0", "50")}
     for r in rows:
         assert math.isfinite(float(r["return_mean"]))
@@ -114,8 +116,37 @@ def test_policy_study_end_to_end(tmp_path: Path) -> None:
     # a rerun finds every row done and leaves the CSV as it was; --markdown-only rewrites the
     # same report
     before = (results / "policy.csv").read_bytes()
-    assert "5 of 5 runs already in" in _run(results=results, data=data)
+    assert "4 of 4 runs already in" in _run(results=results, data=data)
     assert (results / "policy.csv").read_bytes() == before
     (results / "policy.md").unlink()
     _run("--markdown-only", results=results, data=data)
     assert (results / "policy.md").read_text() == md
+
+
+def test_verdict_and_oracle_check_from_rows() -> None:
+    """The verdict's standings and shares are computed from the rows: a contender level with
+    a baseline within the seed std, ahead or behind beyond it; the oracle check counts the
+    tasks where the oracle beats both BC and UDS."""
+    from policy_report import oracle_check, verdict
+
+    tasks = ["metaworld/drawer-open-v3", "dmc/cartpole-swingup"]
+    by: dict[tuple[str, str], list[float]] = {}
+    for task, base in zip(tasks, (1000.0, 100.0), strict=True):
+        by[(task, "oracle")] = [base * 2] * 3
+        by[(task, "bc")] = [base * 1.0] * 3
+        by[(task, "zero")] = [base * 1.2] * 3
+        by[(task, "tgr")] = [base * 1.5] * 3
+        by[(task, "phi_gcn")] = [base * 1.8, base * 2.0, base * 2.2]  # std base * 0.16
+        by[(task, "train")] = [base * 1.9] * 3  # 95 % of the oracle, level with phi_gcn
+        by[(task, rewardprop.DEFAULT_METHOD)] = [base * 1.4] * 3  # behind tgr
+    by[(tasks[1], "bc")] = [300.0] * 3  # the oracle (200) loses to BC on cartpole
+    text = "\n".join(oracle_check(by, tasks))
+    assert "beats both BC and UDS in mean return on 1 of 2 tasks" in text
+    assert "| dmc/cartpole-swingup | 200.0 | 300.0 (behind) | 120.0 (ahead) |" in text
+    out = "\n".join(verdict(by, tasks))
+    assert "train's rewards matches or beats every non-oracle baseline (zero/UDS, TGR, " in out
+    assert "on 1 of 2 tasks and reaches 95 % of the oracle's return on average" in out
+    assert "(only 2 tasks compared so far)" in out and "is not met" in out
+    row = "| metaworld/drawer-open-v3 | train | ahead (+700.0) | ahead (+400.0) | level (-100.0)"
+    assert row in out
+    assert f"{rewardprop.DEFAULT_METHOD} (default)'s rewards matches or beats" in out
