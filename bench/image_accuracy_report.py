@@ -88,6 +88,7 @@ def summarise(args: argparse.Namespace) -> None:
         "per run; it includes the dataset's pages the run touched).",
         "",
     ]
+    lines += _progress(small, tasks, grid_names, rows)
     lines += _verdict(cells, tasks, px)
     lines += _state_check(small)
     lines += _pool_section(rows, tasks)
@@ -108,6 +109,30 @@ def summarise(args: argparse.Namespace) -> None:
             ]
     MD.write_text("\n".join(lines) + "\n")
     print(f"wrote {MD}")
+
+
+def _progress(
+    small: list[dict[str, Any]],
+    tasks: list[str],
+    names: list[tuple[str, str]],
+    rows: list[dict[str, Any]],
+) -> list[str]:
+    """How much of the grid the rows cover (the study is resumable and may be partial)."""
+    want = len(tasks) * len(RATIOS) * 3
+    done = {
+        _label(m, o): sum(1 for r in small if r["method"] == m and r["observations"] == o)
+        for m, o in names
+    }
+    large = any(r["n_transitions"] >= 100_000 for r in rows)
+    return [
+        "## Rows so far",
+        "",
+        f"Grid rows per method (of {want}: {len(tasks)} tasks x {len(RATIOS)} ratios x 3 "
+        "masks): " + ", ".join(f"{k} {v}" for k, v in done.items()) + f"; 100k row: "
+        f"{'done' if large else 'not yet'}. The rest comes from rerunning the command above "
+        "(finished rows are skipped).",
+        "",
+    ]
 
 
 def _mean(rs: list[dict[str, Any]], col: str) -> float:
