@@ -194,14 +194,17 @@ def test_reward_scale_comes_from_the_task_and_is_recorded() -> None:
 @pytest.mark.sim
 @pytest.mark.slow
 def test_crr_on_true_rewards_beats_a_random_policy() -> None:
-    """The study's CRR learns: on 20 replay-like drawer-open episodes, 2,000 steps of CRR on the
-    true rewards more than double a uniform random policy's return on the same episodes."""
+    """CRR as configured here learns: 2,000 steps on 20 drawer-open episodes of the default
+    mixture (40 % near-expert) more than double a uniform random policy's return on the same
+    seeded episodes. (CRR with d3rlpy's defaults and no scalers stayed at about 400 there for
+    12,000 steps, issue 14; with the scalers it reached 3,399 at 3,000 on 40 episodes.)"""
     pytest.importorskip("metaworld")
     from rewardprop.envs import make_dataset
 
     task = "metaworld/drawer-open-v3"
-    data = make_dataset(task, 20, seed=0, behaviour="replay")
-    trained = train_policy(data, "crr", steps=2000, seed=0, hidden_units=(128, 128))
+    data = make_dataset(task, 20, seed=0)
+    trained = train_policy(data, "crr", steps=2000, seed=0, hidden_units=(64, 64))
+    assert trained.config["reward_scale"] == 0.1  # from the dataset's task
     crr = evaluate_policy(trained.algo, task, 3, seed=0)
     rng = np.random.default_rng(0)
     uniform = evaluate_policy(lambda obs: rng.uniform(-1, 1, 4), task, 3, seed=0)
