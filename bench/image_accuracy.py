@@ -290,11 +290,24 @@ def run_large(seed: int = 0, keep: bool = False) -> dict[str, Any]:
     )  # fmt: skip
     peak_kib = int(re.search(r"Maximum resident set size \(kbytes\): (\d+)", proc.stderr)[1])  # type: ignore[index]
     wall = re.search(r"Elapsed \(wall clock\) time \(h:mm:ss or m:ss\): ([\d:.]+)", proc.stderr)
+    # CPU seconds (user + system): what the run costs whatever else shares the machine
+    cpu = sum(
+        float(m) for m in re.findall(r"(?:User|System) time \(seconds\): ([\d.]+)", proc.stderr)
+    )
     score = _run([exe, "score", str(filled), str(truth), "--json"], env)
     scored = json.loads(score.stdout)
     rep = json.loads(report.read_text())
     (RESULTS / "image_accuracy_large_report.json").write_text(
-        json.dumps({"infer_report": rep, "score": scored, "time_wall": wall and wall[1]}, indent=2)
+        json.dumps(
+            {
+                "infer_report": rep,
+                "score": scored,
+                "time_wall": wall and wall[1],
+                "cpu_seconds": cpu,
+                "max_rss_kib": peak_kib,
+            },
+            indent=2,
+        )
         + "\n"
     )
     if not keep:

@@ -365,8 +365,10 @@ def _large_section(rows: list[dict[str, Any]]) -> list[str]:
         doc = json.loads(rep.read_text())
         secs = doc["infer_report"].get("seconds", {})
         out += [
-            "Stages (s): "
-            + ", ".join(f"{k} {v:.1f}" for k, v in secs.items() if isinstance(v, int | float)),
+            "Stages of `infer` (wall s): "
+            + ", ".join(f"{k} {v:.1f}" for k, v in secs.items() if isinstance(v, int | float))
+            + f"; CPU seconds (user + system, from `time -v`): {doc.get('cpu_seconds', 0):.0f} "
+            "(the wall time depends on what else ran on the 2 cores).",
             "",
         ]
     return out
