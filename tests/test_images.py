@@ -195,3 +195,22 @@ def test_the_feature_transform_in_row_blocks_gives_the_same_values(
     assert np.array_equal(whole, blocks)
     expected = (t.observations[:, 1] - layout.mean[1]) / layout.scale[1]
     assert np.array_equal(whole[:, 1], expected)
+
+
+def test_standardisation_statistics_of_wide_data_in_smaller_blocks(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    import rewardprop.graph.features as features
+
+    g = np.random.default_rng(7)
+    wide = g.normal(3.0, 2.0, size=(500, 40)).astype(np.float32)
+    mean, std = features._stats(wide)  # one block
+    monkeypatch.setattr(features, "STATS_BLOCK_BYTES", 8 * 40 * 64)  # 64 rows per block
+    mean_b, std_b = features._stats(wide)
+    np.testing.assert_allclose(mean_b, mean, rtol=1e-12)
+    np.testing.assert_allclose(std_b, std, rtol=1e-12)
+    np.testing.assert_allclose(mean, wide.astype(np.float64).mean(axis=0), rtol=1e-10)
+    monkeypatch.undo()
+    # data up to 512 columns (every state dataset here) keeps its 65,536-row blocks, so its
+    # statistics are the same, bit for bit, as before the byte bound
+    assert features.STATS_BLOCK_BYTES // (8 * 512) >= features.STATS_BLOCK

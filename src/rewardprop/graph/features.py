@@ -177,8 +177,11 @@ def build_layout(
     )
 
 
-#: rows per block of the standardisation statistics (bounds the temporary memory)
+#: rows per block of the standardisation statistics (bounds the temporary memory), fewer
+#: for wide data so that a block's float64 temporaries stay within STATS_BLOCK_BYTES (100k
+#: rows of 2,304 pooled pixel columns would otherwise make three 1.2 GB temporaries)
 STATS_BLOCK = 65_536
+STATS_BLOCK_BYTES = 256 << 20
 
 
 def _stats(arr: np.ndarray) -> tuple[F64, F64]:
@@ -191,7 +194,8 @@ def _stats(arr: np.ndarray) -> tuple[F64, F64]:
     """
     a = np.asarray(arr)
     n, d = a.shape
-    blocks = [slice(i, min(n, i + STATS_BLOCK)) for i in range(0, n, STATS_BLOCK)]
+    rows = max(1, min(STATS_BLOCK, STATS_BLOCK_BYTES // (8 * max(1, d))))
+    blocks = [slice(i, min(n, i + rows)) for i in range(0, n, rows)]
     top = np.zeros(d)
     for sl in blocks:
         top = np.maximum(top, np.abs(a[sl]).max(axis=0))
