@@ -2,10 +2,10 @@
 
 from __future__ import annotations
 
+import subprocess
 import sys
 from pathlib import Path
 
-import numpy as np
 import pytest
 
 BENCH = Path(__file__).resolve().parents[1] / "bench"
@@ -39,18 +39,36 @@ def test_row_keys_survive_the_csv(tmp_path: Path) -> None:
 
 
 def test_peak_rss_is_per_run() -> None:
-    try:
-        study.reset_peak_rss()
-        with open("/proc/self/clear_refs", "w") as fh:
-            fh.write("5")
-    except OSError:
-        pytest.skip("no /proc/self/clear_refs here")
-    big = np.ones(64 << 20, dtype=np.uint8)  # 64 MiB, touched
-    high = study.peak_rss_gib()
-    del big
+    """In a fresh interpreter: inside the full suite's process the 64 MiB did not show in the
+    peak (one clean-clone CI run), while the study's workers start small; the reset itself is
+    what is tested here."""
+    code = """
+import subprocess
+import sys
+sys.path.insert(0, "bench")
+import numpy as np
+import image_accuracy as study
+try:
     study.reset_peak_rss()
-    low = study.peak_rss_gib()
-    assert high - low > 0.04
+    open("/proc/self/clear_refs", "w").write("5")
+except OSError:
+    print("skip")
+    raise SystemExit(0)
+big = np.ones(64 << 20, dtype=np.uint8)  # 64 MiB, touched
+high = study.peak_rss_gib()
+del big
+study.reset_peak_rss()
+print(high - study.peak_rss_gib())
+"""
+    root = Path(__file__).resolve().parents[1]
+    done = subprocess.run(
+        [sys.executable, "-c", code], capture_output=True, text=True, cwd=root, check=False
+    )
+    assert done.returncode == 0, done.stderr[-2000:]
+    last = done.stdout.strip().splitlines()[-1]
+    if last == "skip":
+        pytest.skip("no /proc/self/clear_refs here")
+    assert float(last) > 0.04
 
 
 def _rows(pixels: float, state: float, mlp: float) -> dict[tuple[str, str, str, float], list]:

@@ -2,6 +2,10 @@
 
 from __future__ import annotations
 
+import json
+import os
+import subprocess
+import sys
 from pathlib import Path
 
 import numpy as np
@@ -202,25 +206,33 @@ def test_crr_on_true_rewards_beats_a_random_policy() -> None:
     episodes of the default mixture: 415 against the random policy's 638), while the budget
     curves of bench/policy_budget.py reached 1,906 / 957 / 2,794 at 2.5k / 5k / 7.5k steps."""
     pytest.importorskip("metaworld")
-    from rewardprop.envs import make_dataset
-
-    task = "metaworld/drawer-open-v3"
-    data = make_dataset(task, 40, seed=0, behaviour="replay")
-    trained = train_policy(
-        data,
-        "crr",
-        steps=6000,
-        seed=0,
-        eval_task=task,
-        eval_every=2000,
-        eval_episodes=3,
-        hidden_units=(64, 64),
+    # in a fresh interpreter: in the full suite, state left by earlier tests (thread counts,
+    # global generators) changed CRR's numerics enough that it did not learn (410 against
+    # the random policy's 500-840 in one clean-clone CI run; it learns when run alone)
+    code = """
+import json, numpy as np
+from rewardprop.envs import make_dataset
+from rewardprop.rl.evaluation import evaluate_policy
+from rewardprop.rl.training import train_policy
+task = "metaworld/drawer-open-v3"
+data = make_dataset(task, 40, seed=0, behaviour="replay")
+trained = train_policy(data, "crr", steps=6000, seed=0, eval_task=task, eval_every=2000,
+                       eval_episodes=3, hidden_units=(64, 64))
+rng = np.random.default_rng(0)
+uniform = evaluate_policy(lambda obs: rng.uniform(-1, 1, 4), task, 3, seed=0)
+print(json.dumps({"scale": trained.config["reward_scale"],
+                  "curve": [p.return_mean for p in trained.curve],
+                  "uniform": uniform.return_mean}))
+"""
+    env = {**os.environ, "OMP_NUM_THREADS": "1"}
+    env.pop("MUJOCO_GL", None)
+    done = subprocess.run(
+        [sys.executable, "-c", code], capture_output=True, text=True, env=env, check=False
     )
-    assert trained.config["reward_scale"] == 0.1  # from the dataset's task
-    best = max(p.return_mean for p in trained.curve)
-    rng = np.random.default_rng(0)
-    uniform = evaluate_policy(lambda obs: rng.uniform(-1, 1, 4), task, 3, seed=0)
-    assert best > 2 * uniform.return_mean, ([p.return_mean for p in trained.curve], uniform)
+    assert done.returncode == 0, done.stderr[-2000:]
+    out = json.loads(done.stdout.strip().splitlines()[-1])
+    assert out["scale"] == 0.1  # from the dataset's task
+    assert max(out["curve"]) > 2 * out["uniform"], out
 
 
 def test_array_batches_match_d3rlpys_own_transitions() -> None:
