@@ -281,7 +281,7 @@ class StackedRewards(Estimator):
         extra = self.member_params or {}
         if validation_fraction is not None:
             own: dict[str, Any] = {"validation_fraction": validation_fraction}
-        elif base == "train" and stops_early(name):
+        elif stops_early(name):
             own = {"validation_folds": 0}
         else:
             own = {"validation_fraction": 0.0}
@@ -371,9 +371,7 @@ class StackedRewards(Estimator):
         miss = ~lab
         # each fold fit's predictions at the missing rewards (the nested estimate's correction)
         fold_miss = np.zeros((M, K, int(miss.sum())))
-        graphs: list[Any] = []  # TRAIN's graph and answer of each fold fit
-        answers: list[F64] = []
-        # every TRAIN member's fold graphs and answers (None: no usable graph)
+        # every TRAIN member's fold graphs and answers (graph None: no usable graph)
         is_train = [split_member(name)[0] == "train" for name in members]
         t_graphs: list[list[Any]] = [[] for _ in members]
         t_answers: list[list[F64]] = [[] for _ in members]
@@ -418,9 +416,6 @@ class StackedRewards(Estimator):
                             "averaged over its fold fits"
                         )
                         self.diagnostics_["slow_graph"] = slow
-                    if name == graph_member:
-                        graphs.append(None if slow else graph)
-                        answers.append(values)
                     t_graphs[m].append(None if slow else graph)
                     t_answers[m].append(values)
                     if graph is not None and not slow and self.train_subfolds > 1:
@@ -436,6 +431,8 @@ class StackedRewards(Estimator):
         self._rewarn(caught)
 
         t0 = time.perf_counter()
+        # the first TRAIN member's fold graphs carry the graph candidate
+        graphs = t_graphs[members.index(graph_member)] if graph_member is not None else []
         combiner = _Combiner(rewards, lab, folds, oof, members, graphs)
         candidates = [*members, STACK]
         has_graph = graph_member is not None and all(g is not None for g in graphs)
@@ -485,10 +482,7 @@ class StackedRewards(Estimator):
                 )
             return resolved[m, k]
 
-        uses_train = graph_member is not None and self._uses(
-            chosen, members, combiner, graph_member
-        )
-        if has_graph and uses_train:
+        if has_graph and self._uses(chosen, members, combiner, str(graph_member)):
             m_t = members.index(str(graph_member))
             bag[m_t, miss] = np.mean([train_missing(m_t, k) for k in all_folds], axis=0)
         if self.final != "bag":
