@@ -38,6 +38,7 @@ STAGES = (
     "refit phi_gcn",
     "combine",
 )
+STAGE_COLUMNS = tuple(s.replace(" ", "_") + "_s" for s in STAGES)
 COLUMNS = (
     "task",
     "label_ratio",
@@ -45,7 +46,7 @@ COLUMNS = (
     "n_jobs",
     "repeat",
     "wall_s",
-    *[s.replace(" ", "_") + "_s" for s in STAGES],
+    *STAGE_COLUMNS,
     "mse",
     "chosen",
     "peak_rss_gib",
@@ -87,7 +88,7 @@ def run_one(task: str, ratio: float, seed: int, n_jobs: int, repeat: int) -> dic
 
 
 def report(rows: list[dict[str, Any]], command: str) -> None:
-    cols = ["task", "n_jobs", "repeat", "wall_s", *COLUMNS[6:-3], "mse", "chosen"]
+    cols = ["task", "n_jobs", "repeat", "wall_s", *STAGE_COLUMNS, "mse", "chosen"]
     lines = [
         "# What the default costs at 10,000 transitions",
         "",

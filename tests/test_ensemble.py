@@ -123,7 +123,7 @@ def test_held_out_folds_never_score_labels_used_to_fit_or_weight(
     np.testing.assert_array_equal(np.sort(np.concatenate(folds)), lab_idx)  # a partition
     members = est.diagnostics_["members"]
     # the K fold fits of every member (in threads: any order), then the final refits on every
-    # label of the members the answer uses (they fill the missing rewards)
+    # label of every member but TRAIN, refit_seeds of each (they fill the missing rewards)
     per_member: dict[str, list[int]] = {}
     refits = []
     for name, seen in fits:
@@ -140,7 +140,8 @@ def test_held_out_folds_never_score_labels_used_to_fit_or_weight(
     bases = [ensemble.split_member(m)[0] for m in members]
     expected = {b: sorted([0, 1, 2] * bases.count(b)) for b in bases}
     assert {m: sorted(ks) for m, ks in per_member.items()} == expected
-    assert len(refits) <= len(members) - 1 and "train" not in refits  # TRAIN is re-solved
+    n_seeds = est.refit_seeds  # the networks' refits (the default members are both networks)
+    assert len(refits) == n_seeds * (len(members) - 1) and "train" not in refits  # re-solved
     for m, per_fold in enumerate(est.member_labels_seen_):
         for k, seen_idx in enumerate(per_fold):
             assert np.intersect1d(seen_idx, folds[k]).size == 0, members[m]
@@ -201,6 +202,7 @@ def test_seeds_reproduce(data: tuple[Transitions, np.ndarray], fitted: StackedRe
         ({"n_folds": 3.0}, "n_folds"),
         ({"graph_residuals": 1}, "graph_residuals"),
         ({"final": "best"}, "final"),
+        ({"refit_seeds": 0}, "refit_seeds"),
         ({"next_observations": 1}, "next_observations"),
         ({"train_subfolds": 0}, "train_subfolds"),
         ({"max_transitions": 0}, "max_transitions"),
@@ -310,8 +312,8 @@ def test_final_refit_or_mean(data: tuple[Transitions, np.ndarray], final: str) -
     np.testing.assert_array_equal(est.transduction_[lab], np.asarray(t.rewards)[lab])
     given = np.asarray(t.rewards)[lab]
     assert given.min() <= est.transduction_.min() and est.transduction_.max() <= given.max()
-    uses_knn = est.chosen_ == "knn" or est.weights_.get("knn", 0.0) > 0
-    assert ("refit knn" in est.diagnostics_["seconds"]) == (uses_knn and final != "bag")
+    # the refits run beside the combination, before the choice is known
+    assert ("refit knn" in est.diagnostics_["seconds"]) == (final != "bag")
 
 
 def test_next_observations_reach_every_member(monkeypatch: pytest.MonkeyPatch) -> None:
@@ -387,3 +389,34 @@ def test_an_early_stopped_train_member(monkeypatch: pytest.MonkeyPatch) -> None:
     with pytest.raises(InputError) as info:
         StackedRewards(members=("mlp/stop",)).fit(t)
     assert info.value.field == "members"
+
+
+def test_the_networks_refit_is_a_mean_over_seeds(monkeypatch: pytest.MonkeyPatch) -> None:
+    t, _ = smooth_dataset(n=200, label_ratio=0.3, seed=14)
+    made: list[tuple[str, int]] = []
+    real = ensemble.make_method
+
+    def spy(name: str, **params: Any) -> Any:
+        made.append((name, int(params["random_state"])))
+        return real(name, **params)
+
+    monkeypatch.setattr(ensemble, "make_method", spy)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        fast(members=("train", "mlp", "knn"), random_state=3, refit_seeds=2).fit(t)
+    # K fold fits of each member with the stack's seed, and the refits on every label (queued
+    # behind them, in threads: any order): the MLP with two seeds, the deterministic k-NN
+    # once; TRAIN's answer re-solves its fold graphs
+    folds = [("train", 3), ("mlp", 3), ("knn", 3)] * 3
+    assert sorted(made) == sorted([*folds, ("knn", 3), ("mlp", 3), ("mlp", 4)])
+    monkeypatch.setattr(ensemble, "make_method", real)
+    answers = []
+    for n_seeds in (1, 2):
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            answers.append(
+                fast(members=("mlp",), random_state=3, refit_seeds=n_seeds).fit(t).transduction_
+            )
+    lab = t.labelled_mask
+    np.testing.assert_array_equal(answers[0][lab], answers[1][lab])
+    assert not np.array_equal(answers[0][~lab], answers[1][~lab])

@@ -30,12 +30,12 @@ solved ``train_subfolds`` times, each time with one part of the fold hidden and 
 the given rewards known, so they see nearly the label density of the final solve; no
 prediction ever uses its own label.
 
-Cost: K + 1 fits of every member used, and about 2K * train_subfolds + K^2 + 3K sparse
-solves; the fits run in threads, one lane per member (``n_jobs``), with the same answer for
-any thread count (``bench/results/default_cost.md`` for the seconds). Beyond
-``max_transitions`` (or with fewer than ``MIN_LABELS`` given rewards) the first member is
-fitted alone with its own held-out estimate, with a warning and a ``diagnostics_["degraded"]``
-entry that says so.
+Cost: K + 1 fits of every member used (K + ``refit_seeds`` of the networks), and about
+2K * train_subfolds + K^2 + 3K sparse solves; the fits run in threads, one lane per member
+and seed (``n_jobs``), with the same answer for any thread count
+(``bench/results/default_cost.md`` for the seconds). Beyond ``max_transitions`` (or with
+fewer than ``MIN_LABELS`` given rewards) the first member is fitted alone with its own
+held-out estimate, with a warning and a ``diagnostics_["degraded"]`` entry that says so.
 """
 
 from __future__ import annotations
@@ -44,7 +44,7 @@ import os
 import threading
 import time
 import warnings
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from concurrent.futures import ThreadPoolExecutor
 from typing import Any, ClassVar
 
@@ -95,6 +95,13 @@ MAX_TRANSITIONS = 50_000
 #: the solver, not on seconds, so the answer does not depend on the machine's load: it did
 #: when this was a 3 s limit and the fits ran in threads
 SLOW_FACTORISATION = 20_000
+#: ... or whose LU factors held more than this many non-zeros (the fill, which SuperLU's
+#: time follows, and which does not depend on the machine's load): humanoid-run's fold graphs
+#: at 10k, 10 % labels, mask 0: 23.6M and 40.2M on two of the three folds (minutes per extra
+#: solve); hammer's, 1.6M in 0.1 s
+SLOW_FILL = 10_000_000
+#: the members whose fit starts from a random initialisation: their refit is a mean over seeds
+NETWORKS = ("mlp", "tgr", "phi_gcn")
 #: the candidates besides the members themselves
 STACK, STACK_GRAPH = "stack", "stack_graph"
 
@@ -183,6 +190,13 @@ class StackedRewards(Estimator):
         their K fold fits (no extra fit, but each saw only (K-1)/K of the labels), or the mean
         of both. Measured at 1 % labels (15 tasks x 3 masks): refit 0.90x the bag's MSE
         (median; 0.53x on coffee-button), at 10 % 0.98x (``bench/results/default_accuracy.md``).
+    refit_seeds : int, default 3
+        The refit of every network member (``NETWORKS``) is the mean of this many fits, seeded
+        ``random_state``, ``random_state + 1``, ...: the networks' initialisation noise
+        averages out where a single fit keeps it. Measured at 10 % labels, mask 0, one member
+        on its own (mean of 3 seeds over one seed): the MLP 0.78-0.93x, Phi_GCN 0.91-0.96x on
+        hammer, window-open, push, cartpole-swingup and walker-walk; it costs
+        ``refit_seeds - 1`` more fits of each of them (in threads).
     max_transitions : int or None, default 50000
         Above this many transitions only the first member is fitted (with its own held-out
         estimate), with a warning; None never degrades.
@@ -230,6 +244,7 @@ class StackedRewards(Estimator):
         "graph_residuals": [BOOL],
         "train_subfolds": positive_int(1),
         "final": [Options(("bag", "refit", "mean"))],
+        "refit_seeds": positive_int(1),
         "max_transitions": [NONE, *positive_int(1)],
         "member_params": [
             NONE,
@@ -248,6 +263,7 @@ class StackedRewards(Estimator):
         graph_residuals: bool = True,
         train_subfolds: int = 3,
         final: str = "refit",
+        refit_seeds: int = 3,
         max_transitions: int | None = MAX_TRANSITIONS,
         member_params: dict[str, dict[str, Any]] | None = None,
         next_observations: bool | None = None,
@@ -260,6 +276,7 @@ class StackedRewards(Estimator):
         self.graph_residuals = graph_residuals
         self.train_subfolds = train_subfolds
         self.final = final
+        self.refit_seeds = refit_seeds
         self.max_transitions = max_transitions
         self.member_params = member_params
         self.next_observations = next_observations
@@ -378,7 +395,6 @@ class StackedRewards(Estimator):
         seen: list[list[IntArray]] = [[] for _ in members]
         self._n_subfold_solves = 0
         self._n_solves_unreachable = 0
-        slow = ""
         seconds = self.diagnostics_["seconds"]
         # the sub-fold parts, drawn up front in fold order (the fits may finish in any order)
         perms = [rng.permutation(f.size) for f in folds] if graph_member is not None else []
@@ -387,116 +403,138 @@ class StackedRewards(Estimator):
             keep = lab.copy()
             keep[fold] = False
             views.append(t.with_rewards(np.where(keep, rewards, np.nan), labelled=keep))
-        fits = self._run_fits(
-            [(name, views[k]) for k in range(K) for name in members], seed, keep_warnings=True
-        )
-        caught: list[warnings.WarningMessage] = []
-        for k, fold in enumerate(folds):
-            for m, name in enumerate(members):
-                est, fit_s, got = fits[k * M + m]
-                caught.extend(got)
-                seconds[f"fit {name}"] = seconds.get(f"fit {name}", 0.0) + fit_s
-                values = np.asarray(est.transduction_, dtype=np.float64)
-                seen[m].append(np.flatnonzero(est.labelled_))
-                oof[m, fold] = values[fold]
-                bag[m, ~lab] += values[~lab] / K
-                fold_miss[m, k] = values[miss]
-                if is_train[m]:
-                    graph = getattr(est, "graph_", None)
-                    n_free = int((~np.asarray(est.labelled_)).sum())
-                    if (
-                        graph is not None
-                        and getattr(est, "solver_", "") == "direct"
-                        and n_free > SLOW_FACTORISATION
-                    ):
-                        # an ill-conditioned graph: the extra solves would cost minutes
-                        slow = (
-                            f"TRAIN's solve needed the factorisation of {n_free:,} unknowns: "
-                            "no sub-fold solves, no stack_graph candidate, TRAIN's answer "
-                            "averaged over its fold fits"
-                        )
-                        self.diagnostics_["slow_graph"] = slow
-                    t_graphs[m].append(None if slow else graph)
-                    t_answers[m].append(values)
-                    if graph is not None and not slow and self.train_subfolds > 1:
-                        t1 = time.perf_counter()
-                        oof[m, fold] = self._subfold_oof(
-                            graph, lab, rewards, fold, values, perms[k]
-                        )
-                        seconds["sub-fold solves"] = seconds.get("sub-fold solves", 0.0) + (
-                            time.perf_counter() - t1
-                        )
-        self.member_labels_seen_ = seen
-        self.oof_ = oof[:, lab]
-        self._rewarn(caught)
-
-        t0 = time.perf_counter()
-        # the first TRAIN member's fold graphs carry the graph candidate
-        graphs = t_graphs[members.index(graph_member)] if graph_member is not None else []
-        combiner = _Combiner(rewards, lab, folds, oof, members, graphs)
-        candidates = [*members, STACK]
-        has_graph = graph_member is not None and all(g is not None for g in graphs)
-        if self.graph_residuals and has_graph:
-            candidates.append(STACK_GRAPH)
-        elif self.graph_residuals:
-            self.diagnostics_["stack_graph"] = "left out: " + (
-                slow or "no TRAIN member with a sparse graph"
+        with _FitPool(self, seed) as pool:
+            fold_fits = pool.submit(
+                [(name, views[k]) for k in range(K) for name in members], keep_warnings=True
             )
-        all_folds = list(range(K))
-        self.cv_mse_ = {c: combiner.cv_mse(c, all_folds) for c in candidates}
-        chosen = min(candidates, key=lambda c: self.cv_mse_[c])
-        self.chosen_ = chosen
-
-        lo, hi = float(rewards[lab].min()), float(rewards[lab].max())
-        outer: list[tuple[int, list[int], str]] = []  # (fold, the folds it was fitted on, choice)
-        preds: list[F64] = []
-        if self.validation_fraction > 0:
-            choices = []
-            for o in all_folds:
-                inner = [i for i in all_folds if i != o]
-                scores = {c: combiner.cv_mse(c, inner) for c in candidates}
-                c_o = min(candidates, key=lambda c: scores[c])
-                # clipped to the range of the rewards it was fitted from, as the answer is
-                r_in = rewards[combiner.rows(inner)]
-                preds.append(np.clip(combiner.predict_fold(c_o, inner, o), r_in.min(), r_in.max()))
-                outer.append((o, inner, c_o))
-                choices.append(
-                    {
-                        "fold": o,
-                        "chosen": c_o,
-                        "inner_mse": scores,
-                        "weighted_on": np.concatenate([folds[i] for i in inner]),
-                    }
-                )
-            self.diagnostics_["outer_folds"] = choices
-
-        # TRAIN's missing rewards: each fold's graph re-solved with every given reward (the
-        # unreachable nodes keep the fold fit's own fallback); computed once, when used
-        resolved: dict[tuple[int, int], F64] = {}
-
-        def train_missing(m: int, k: int) -> F64:
-            if (m, k) not in resolved:
-                g, ans = t_graphs[m][k], t_answers[m][k]
-                resolved[m, k] = (
-                    ans[miss] if g is None else combiner.solve(g, lab, rewards, fallback=ans)[miss]
-                )
-            return resolved[m, k]
-
-        if has_graph and self._uses(chosen, members, combiner, str(graph_member)):
-            m_t = members.index(str(graph_member))
-            bag[m_t, miss] = np.mean([train_missing(m_t, k) for k in all_folds], axis=0)
-        if self.final != "bag":
-            todo = [
-                (m, name)
-                for m, name in enumerate(members)
-                if name != graph_member and self._uses(chosen, members, combiner, name)
+            # the refits do not depend on the folds: their lanes queue behind the fold fits'
+            # and go on beside the extra solves and the combination, for every member but the
+            # graph member's TRAIN, whether or not the answer uses them
+            refit_todo = (
+                [(m, name) for m, name in enumerate(members) if name != graph_member]
+                if self.final != "bag"
+                else []
+            )
+            refit_seeds = [
+                int(self.refit_seeds) if split_member(name)[0] in NETWORKS else 1
+                for _, name in refit_todo
             ]
-            # the fold fits reported their warnings already
-            refits = self._run_fits([(name, t) for _, name in todo], seed, keep_warnings=False)
-            for (m, name), (est, fit_s, _) in zip(todo, refits, strict=True):
-                full = np.asarray(est.transduction_, dtype=np.float64)[miss]
-                bag[m, miss] = full if self.final == "refit" else 0.5 * (bag[m, miss] + full)
+            refit_fits = pool.submit(
+                [
+                    (name, t, seed + j)
+                    for (_, name), n in zip(refit_todo, refit_seeds, strict=True)
+                    for j in range(n)
+                ],
+                keep_warnings=False,
+            )
+            fits = fold_fits()
+            slow = _slow_graph(
+                [fits[k * M + m][0] for k in range(K) for m in range(M) if is_train[m]]
+            )
+            if slow:
+                self.diagnostics_["slow_graph"] = slow
+            self.diagnostics_["train_fold_solves"] = [
+                {
+                    "solver": getattr(fits[k * M + m][0], "solver_", ""),
+                    "factor_nnz": int(getattr(fits[k * M + m][0], "factor_nnz_", 0)),
+                }
+                for k in range(K)
+                for m in range(M)
+                if is_train[m]
+            ]
+            caught: list[warnings.WarningMessage] = []
+            for k, fold in enumerate(folds):
+                for m, name in enumerate(members):
+                    est, fit_s, got = fits[k * M + m]
+                    caught.extend(got)
+                    seconds[f"fit {name}"] = seconds.get(f"fit {name}", 0.0) + fit_s
+                    values = np.asarray(est.transduction_, dtype=np.float64)
+                    seen[m].append(np.flatnonzero(est.labelled_))
+                    oof[m, fold] = values[fold]
+                    bag[m, ~lab] += values[~lab] / K
+                    fold_miss[m, k] = values[miss]
+                    if is_train[m]:
+                        graph = getattr(est, "graph_", None)
+                        t_graphs[m].append(None if slow else graph)
+                        t_answers[m].append(values)
+                        if graph is not None and not slow and self.train_subfolds > 1:
+                            t1 = time.perf_counter()
+                            oof[m, fold] = self._subfold_oof(
+                                graph, lab, rewards, fold, values, perms[k]
+                            )
+                            seconds["sub-fold solves"] = seconds.get("sub-fold solves", 0.0) + (
+                                time.perf_counter() - t1
+                            )
+            self.member_labels_seen_ = seen
+            self.oof_ = oof[:, lab]
+
+            t0 = time.perf_counter()
+            # the first TRAIN member's fold graphs carry the graph candidate
+            graphs = t_graphs[members.index(graph_member)] if graph_member is not None else []
+            combiner = _Combiner(rewards, lab, folds, oof, members, graphs)
+            candidates = [*members, STACK]
+            has_graph = graph_member is not None and all(g is not None for g in graphs)
+            if self.graph_residuals and has_graph:
+                candidates.append(STACK_GRAPH)
+            elif self.graph_residuals:
+                self.diagnostics_["stack_graph"] = "left out: " + (
+                    slow or "no TRAIN member with a sparse graph"
+                )
+            all_folds = list(range(K))
+            self.cv_mse_ = {c: combiner.cv_mse(c, all_folds) for c in candidates}
+            chosen = min(candidates, key=lambda c: self.cv_mse_[c])
+            self.chosen_ = chosen
+
+            lo, hi = float(rewards[lab].min()), float(rewards[lab].max())
+            outer: list[
+                tuple[int, list[int], str]
+            ] = []  # (fold, the folds it was fitted on, choice)
+            preds: list[F64] = []
+            if self.validation_fraction > 0:
+                choices = []
+                for o in all_folds:
+                    inner = [i for i in all_folds if i != o]
+                    scores = {c: combiner.cv_mse(c, inner) for c in candidates}
+                    c_o = min(candidates, key=lambda c: scores[c])
+                    # clipped to the range of the rewards it was fitted from, as the answer is
+                    r_in = rewards[combiner.rows(inner)]
+                    preds.append(
+                        np.clip(combiner.predict_fold(c_o, inner, o), r_in.min(), r_in.max())
+                    )
+                    outer.append((o, inner, c_o))
+                    choices.append(
+                        {
+                            "fold": o,
+                            "chosen": c_o,
+                            "inner_mse": scores,
+                            "weighted_on": np.concatenate([folds[i] for i in inner]),
+                        }
+                    )
+                self.diagnostics_["outer_folds"] = choices
+
+            # TRAIN's missing rewards: each fold's graph re-solved with every given reward (the
+            # unreachable nodes keep the fold fit's own fallback); computed once, when used
+            resolved: dict[tuple[int, int], F64] = {}
+
+            def train_missing(m: int, k: int) -> F64:
+                if (m, k) not in resolved:
+                    g, ans = t_graphs[m][k], t_answers[m][k]
+                    resolved[m, k] = (
+                        ans[miss]
+                        if g is None
+                        else combiner.solve(g, lab, rewards, fallback=ans)[miss]
+                    )
+                return resolved[m, k]
+
+            if has_graph and self._uses(chosen, members, combiner, str(graph_member)):
+                m_t = members.index(str(graph_member))
+                bag[m_t, miss] = np.mean([train_missing(m_t, k) for k in all_folds], axis=0)
+            for m, name, full, fit_s in _refit_means(refit_todo, refit_seeds, refit_fits(), miss):
+                if self._uses(chosen, members, combiner, name):
+                    bag[m, miss] = full if self.final == "refit" else 0.5 * (bag[m, miss] + full)
                 seconds[f"refit {name}"] = fit_s
+        # after the pool: while it ran, its threads held the warning hooks
+        self._rewarn(caught)
         out = rewards.copy()
         out[miss] = np.clip(combiner.predict_missing(chosen, bag), lo, hi)
         out[lab] = rewards[lab]
@@ -535,48 +573,6 @@ class StackedRewards(Estimator):
             },
         )
         return self
-
-    def _run_fits(
-        self, jobs: list[tuple[str, Transitions]], seed: int, keep_warnings: bool
-    ) -> list[tuple[Any, float, list[warnings.WarningMessage]]]:
-        """Fit ``(member, data)`` jobs; return ``(estimator, seconds, warnings)`` in job order.
-
-        Each member's fits form one lane, run in order (TRAIN's fit scopes warning filters,
-        which two of its fits at once would tangle); the lanes share ``n_jobs`` threads.
-        FAISS, the sparse solves and torch's kernels release the GIL, so the lanes overlap;
-        the estimators seed their own generators (torch's global one under
-        :data:`rewardprop.seeding.TORCH_RNG_LOCK`), so the answer does not depend on the
-        thread count or on timing.
-        """
-        collector = _ThreadWarnings()
-        results: list[Any] = [None] * len(jobs)
-
-        def lane(indices: list[int]) -> None:
-            for i in indices:
-                name, data = jobs[i]
-                collector.start()
-                est = self._member(name, seed, None)
-                t0 = time.perf_counter()
-                est.fit(data)
-                fit_s = time.perf_counter() - t0
-                got = collector.stop()
-                results[i] = (est, fit_s, got if keep_warnings else [])
-
-        lanes: dict[str, list[int]] = {}
-        for i, (name, _) in enumerate(jobs):
-            lanes.setdefault(name, []).append(i)
-        n_threads = _n_threads(self.n_jobs, len(lanes))
-        with warnings.catch_warnings():
-            warnings.simplefilter("always")
-            warnings.showwarning = collector.show
-            if n_threads == 1:
-                for indices in lanes.values():
-                    lane(indices)
-            else:
-                with ThreadPoolExecutor(n_threads, thread_name_prefix="rewardprop-fit") as pool:
-                    for future in [pool.submit(lane, ix) for ix in lanes.values()]:
-                        future.result()
-        return results
 
     def _nested_estimate(
         self,
@@ -654,10 +650,8 @@ class StackedRewards(Estimator):
         for part in parts:
             known = lab.copy()
             known[fold[part]] = False
-            with warnings.catch_warnings(record=True) as got:
-                warnings.simplefilter("always")
-                res = harmonic_solve(graph, known, rewards, fallback=fallback, x0=fallback)
-            self._n_solves_unreachable += bool(got)
+            res = harmonic_solve(graph, known, rewards, fallback=fallback, x0=fallback, warn=False)
+            self._n_solves_unreachable += res.n_unreachable > 0
             out[part] = res.values[fold[part]]
             self._n_subfold_solves += 1
         return out
@@ -700,6 +694,122 @@ class StackedRewards(Estimator):
         return t.with_rewards(
             np.where(t.labelled_mask, t.rewards, self.transduction_), labelled=t.labelled_mask
         )
+
+
+def _slow_graph(train_fits: list[Any]) -> str:
+    """Why TRAIN's fold graphs get no extra solves ("" when they do): one of its fold fits'
+    final solve needed a factorisation too large to repeat (each extra solve of such a graph
+    factorises again: minutes at 10k on humanoid-run)."""
+    for est in train_fits:
+        if getattr(est, "graph_", None) is None or getattr(est, "solver_", "") != "direct":
+            continue
+        n_free = int((~np.asarray(est.labelled_)).sum())
+        fill = int(getattr(est, "factor_nnz_", 0))
+        if n_free > SLOW_FACTORISATION or fill > SLOW_FILL:
+            return (
+                f"TRAIN's solve needed the factorisation of {n_free:,} unknowns "
+                f"({fill:,} non-zeros in its factors): no sub-fold solves, no stack_graph "
+                "candidate, TRAIN's answer averaged over its fold fits"
+            )
+    return ""
+
+
+FitResult = tuple[Any, float, list[warnings.WarningMessage]]
+
+
+class _FitPool:
+    """Member fits on ``n_jobs`` threads, submitted in batches that run in submission order.
+
+    Each member's fits with one seed form one lane, run in order; the lanes share the
+    threads. FAISS, the sparse solves and torch's kernels release the GIL, so the lanes
+    overlap; the estimators seed their own generators (torch's global one under
+    :data:`rewardprop.seeding.TORCH_RNG_LOCK`), so the answer does not depend on the thread
+    count or on timing. While the pool is open its warning hook collects each fit's warnings
+    per thread; the caller's own warnings in that time are dropped (its solves count theirs
+    with ``warn=False``), so it re-raises what it needs after closing the pool.
+    """
+
+    def __init__(self, stack: StackedRewards, seed: int) -> None:
+        self.stack, self.seed = stack, seed
+        self.collector = _ThreadWarnings()
+        self.n_threads = _n_threads(stack.n_jobs, 1 << 30)
+        self._pool: ThreadPoolExecutor | None = None
+        self._hooks = warnings.catch_warnings()
+
+    def __enter__(self) -> _FitPool:
+        self._hooks.__enter__()
+        warnings.simplefilter("always")
+        warnings.showwarning = self.collector.show
+        if self.n_threads > 1:
+            self._pool = ThreadPoolExecutor(self.n_threads, thread_name_prefix="rewardprop-fit")
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        if self._pool is not None:
+            self._pool.shutdown(wait=True, cancel_futures=True)
+        self._hooks.__exit__(None, None, None)
+
+    def submit(
+        self,
+        jobs: Sequence[tuple[str, Transitions] | tuple[str, Transitions, int]],
+        keep_warnings: bool,
+    ) -> Callable[[], list[FitResult]]:
+        """Queue ``(member, data)`` or ``(member, data, seed)`` jobs (the pool's seed when not
+        given); the returned function waits for them and gives ``(estimator, seconds,
+        warnings)`` in job order. With one thread they run here and now."""
+        results: list[Any] = [None] * len(jobs)
+
+        def lane(indices: list[int]) -> None:
+            for i in indices:
+                name, data, job_seed = _job_parts(jobs[i], self.seed)
+                self.collector.start()
+                est = self.stack._member(name, job_seed, None)
+                t0 = time.perf_counter()
+                est.fit(data)
+                fit_s = time.perf_counter() - t0
+                got = self.collector.stop()
+                results[i] = (est, fit_s, got if keep_warnings else [])
+
+        lanes: dict[tuple[str, int], list[int]] = {}
+        for i, job in enumerate(jobs):
+            name, _, job_seed = _job_parts(job, self.seed)
+            lanes.setdefault((name, job_seed), []).append(i)
+        if self._pool is None:
+            for indices in lanes.values():
+                lane(indices)
+            return lambda: results
+        futures = [self._pool.submit(lane, ix) for ix in lanes.values()]
+
+        def wait() -> list[FitResult]:
+            for future in futures:
+                future.result()
+            return results
+
+        return wait
+
+
+def _refit_means(
+    todo: list[tuple[int, str]], n_seeds: list[int], fits: list[FitResult], miss: BoolArray
+) -> list[tuple[int, str, F64, float]]:
+    """``(member index, name, mean prediction over its seeds at the missing rewards,
+    seconds)`` per refitted member."""
+    out = []
+    starts = np.r_[0, np.cumsum(n_seeds)].astype(int)
+    for i, (m, name) in enumerate(todo):
+        runs = fits[starts[i] : starts[i + 1]]
+        full = np.mean(
+            [np.asarray(est.transduction_, dtype=np.float64)[miss] for est, _, _ in runs], axis=0
+        )
+        out.append((m, name, full, sum(fit_s for _, fit_s, _ in runs)))
+    return out
+
+
+def _job_parts(
+    job: tuple[str, Transitions] | tuple[str, Transitions, int], seed: int
+) -> tuple[str, Transitions, int]:
+    if len(job) == 3:
+        return job[0], job[1], int(job[2])
+    return job[0], job[1], seed
 
 
 def _n_threads(n_jobs: int, n_tasks: int) -> int:
@@ -782,10 +892,10 @@ class _Combiner:
         from rewardprop.solve import harmonic_solve
 
         self.n_solves += 1
-        with warnings.catch_warnings(record=True) as got:
-            warnings.simplefilter("always")  # counted, reported once by the estimator
-            out: F64 = harmonic_solve(graph, known, values, fallback=fallback).values
-        self.n_unreachable += bool(got)
+        # counted, reported once by the estimator
+        res = harmonic_solve(graph, known, values, fallback=fallback, warn=False)
+        self.n_unreachable += res.n_unreachable > 0
+        out: F64 = res.values
         return out
 
     def predict_fold(self, cand: str, train_ids: Sequence[int], test: int) -> F64:

@@ -182,6 +182,8 @@ class RewardPropagator(Estimator):
         Relative residual of the final solve.
     n_unreachable_ : int
         Unlabelled nodes with no path to a label (given the fallback).
+    factor_nnz_ : int
+        Non-zeros of the final solve's sparse LU factors (0 when an iterative solver answered).
     graph_ : scipy.sparse.csr_matrix of shape (Z, Z) or None
         The row-stochastic edge weights (None in exact mode and with slices).
     diagnostics_ : dict
@@ -319,6 +321,7 @@ class RewardPropagator(Estimator):
         self.n_iter_ = 0
         self.residual_ = 0.0
         self.n_unreachable_ = 0
+        self.factor_nnz_ = 0
         self.graph_: sp.csr_matrix | None = None
         self.solver_ = "none"
 
@@ -454,6 +457,7 @@ class RewardPropagator(Estimator):
         self.n_iter_ = max(s.n_iter for s in solves)
         self.residual_ = max(s.residual for s in solves)
         self.solver_ = solves[-1].solver
+        self.factor_nnz_ = max(s.factor_nnz for s in solves)
         vals = [(sl, r.val) for sl, r in results if r.val["n"]]
         if vals:
             self.validation_ = Validation.score(
@@ -477,6 +481,7 @@ class RewardPropagator(Estimator):
         d = self.diagnostics_
         d["n_slices"] = len(results)
         d["solver"] = self.solver_
+        d["factor_nnz"] = self.factor_nnz_
         d["max_bound_violation"] = max(s.max_bound_violation for s in solves)
         d["dropped_columns"] = list(layout.dropped_columns)
         if first.fit is not None:

@@ -61,6 +61,10 @@ class SolveResult:
     n_unreachable: int
     n_unreachable_components: int
     max_bound_violation: float
+    #: non-zeros of the sparse LU factors (L + U) when the direct solver answered, else 0: a
+    #: measure of what one more factorisation of this graph costs that does not depend on the
+    #: machine's load (humanoid-run 10k: up to 40M, hammer 10k: 1.6M)
+    factor_nnz: int = 0
 
 
 #: the solver that last reached the tolerance on each graph W (``auto`` only): the held-out
@@ -286,6 +290,7 @@ def harmonic_solve(
     maxiter: int = 5_000,
     x0: F64 | None = None,
     device: str = "cpu",
+    warn: bool = True,
 ) -> SolveResult:
     """Solve for the unlabelled nodes; return values for all nodes.
 
@@ -300,6 +305,9 @@ def harmonic_solve(
     x0 : (Z,) initial values for the iterative solvers (default: one propagation step from
         the mean given reward)
     device : where ``torch_gmres`` runs; on a CUDA device ``auto`` starts with it
+    warn : False leaves the unreachable nodes to ``n_unreachable`` instead of a warning (for
+        callers that count them over many solves, in threads, where catching warnings would
+        change the process's global warning state under another thread's feet)
     solver : ``auto`` (plain GMRES for QUICK_GMRES_ITER iterations, then GMRES preconditioned
         by algebraic multigrid, then the direct factorisation up to DIRECT_LIMIT unknowns;
         torch GMRES on CUDA), ``direct``, ``gmres``, ``amg_gmres``, ``bicgstab``,
@@ -327,6 +335,7 @@ def harmonic_solve(
         else:
             fb = np.asarray(fallback)[unreachable]
         values[unreachable] = np.clip(fb, lo, hi)
+    if n_unreach and warn:
         warnings.warn(
             f"{n_unreach} unlabelled node(s) in {n_comp} component(s) have no path to a "
             "labelled node; they get the fallback (nearest labelled neighbours)",
@@ -361,12 +370,16 @@ def harmonic_solve(
         x_start = np.asarray(x0, dtype=np.float64)[free]
     bnorm = max(float(np.linalg.norm(b)), 1e-300)
     best: tuple[float, F64, str, int] | None = None
+    factor_nnz = 0
     for name in order:
         if name == "direct" and m > 200_000 and solver != "direct":
             continue
         if name == "direct":
-            x = np.asarray(spla.spsolve(A.tocsc(), b), dtype=np.float64)
+            # splu, not spsolve: the same SuperLU factorisation (bit for bit), with its fill
+            lu = spla.splu(A.tocsc())
+            x = np.asarray(lu.solve(b), dtype=np.float64)
             it = 1
+            factor_nnz = int(lu.L.nnz + lu.U.nnz)
         elif name == "quick_gmres":
             x, it = _krylov("gmres", A, b, x_start, tol, QUICK_GMRES_ITER)
         elif name in ("amg_gmres", "quick_amg"):
@@ -407,7 +420,9 @@ def harmonic_solve(
         )
     violation = float(max(0.0, lo - x.min(), x.max() - hi))
     values[free] = np.clip(x, lo, hi)
-    return SolveResult(values, name, it, res, n_unreach, n_comp, violation)
+    return SolveResult(
+        values, name, it, res, n_unreach, n_comp, violation, factor_nnz if name == "direct" else 0
+    )
 
 
 @dataclass(frozen=True, eq=False)
