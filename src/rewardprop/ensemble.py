@@ -14,8 +14,9 @@ reward gets an out-of-fold (OOF) prediction from every member. Candidates for th
 Each candidate is scored by K-fold cross-validation over the OOF predictions (its weights
 fitted on K-1 folds, scored on the remaining one; the graph of the fold's own TRAIN fit),
 and the lowest error wins. The unlabelled rewards come from each member fitted once more on
-every given reward (the super learner's refit; the first TRAIN member instead re-solves each
-fold's graph with every given reward, and averages), combined as the chosen candidate says,
+every given reward (the super learner's refit, for a network the mean of ``refit_seeds``
+seeded fits; the first TRAIN member instead re-solves each fold's graph with every given
+reward, and averages), combined as the chosen candidate says,
 then clipped to the range of the given rewards. A member ``train/stop`` (not in the default)
 is TRAIN with its fit early-stopped on a hold-out of the labels it is given, as TRAIN alone
 is; the default's ``train`` fits on every label it is given.
