@@ -175,10 +175,18 @@ def test_read_only_folder_full_disk_and_folders_in_the_way(tmp_path: Path, small
     assert _leftovers(tmp_path) == []
 
 
+def _default_sigint() -> None:
+    # a test suite started in the background of a non-interactive shell inherits an ignored
+    # SIGINT, and Python keeps it ignored: the child must get the default disposition, so
+    # that its interpreter installs the KeyboardInterrupt handler these tests exercise
+    signal.signal(signal.SIGINT, signal.SIG_DFL)
+
+
 def _spawn(args: list[str], cwd: Path) -> subprocess.Popen[bytes]:
     env = {**os.environ, "PYTHONUNBUFFERED": "1"}
     return subprocess.Popen([*RP, *args], cwd=cwd, stdout=subprocess.PIPE,
-                            stderr=subprocess.PIPE, env=env)  # fmt: skip
+                            stderr=subprocess.PIPE, env=env,
+                            preexec_fn=_default_sigint)  # fmt: skip
 
 
 @pytest.fixture
