@@ -289,9 +289,11 @@ def test_no_out_of_fold_prediction_depends_on_its_own_reward(
     assert not np.array_equal(moved.oof_, fitted.oof_)  # the others did see it
 
 
-def test_a_slow_graph_gets_no_extra_solves(monkeypatch: pytest.MonkeyPatch) -> None:
-    # the fixture's graphs are small enough to factorise: every such solve counts as slow
-    monkeypatch.setattr(ensemble, "SLOW_FACTORISATION", -1)
+@pytest.mark.parametrize("limit", ["SLOW_FACTORISATION", "SLOW_FILL"])
+def test_a_slow_graph_gets_no_extra_solves(monkeypatch: pytest.MonkeyPatch, limit: str) -> None:
+    # the fixture's graphs are small enough to factorise: every such solve counts as slow,
+    # by its unknowns or by its factors' fill
+    monkeypatch.setattr(ensemble, limit, -1)
     t, _ = smooth_dataset(n=200, label_ratio=0.3, seed=8)
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")

@@ -160,6 +160,27 @@ def test_harmonic_solve_reports_and_clips() -> None:
     res = harmonic_solve(W, lab, np.array([0.0, np.nan, 2.0]), solver="direct")
     assert res.values.tolist() == [0.0, 1.0, 2.0]
     assert res.n_unreachable == 0
+    assert res.factor_nnz == 2  # the 1 x 1 block's LU: L's unit diagonal and U's pivot
+
+
+def test_a_singular_factorisation_hands_over_to_the_next_solver(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    # splu raises where spsolve returned NaNs: the direct solver gives no answer and the
+    # next one in the order solves, as before
+    import scipy.sparse.linalg as spla
+
+    def singular(*_: object, **__: object) -> None:
+        raise RuntimeError("Factor is exactly singular")
+
+    monkeypatch.setattr(spla, "splu", singular)
+    W = sp.csr_matrix(np.array([[0, 1, 0], [0.5, 0, 0.5], [0, 1, 0]], dtype=float))
+    lab = np.array([True, False, True])
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        res = harmonic_solve(W, lab, np.array([0.0, np.nan, 2.0]), solver="direct")
+    assert res.solver != "direct" and res.factor_nnz == 0
+    np.testing.assert_allclose(res.values, [0.0, 1.0, 2.0], atol=1e-6)
 
 
 @pytest.mark.parametrize("f", ["linear", "mlp"])

@@ -404,9 +404,9 @@ class StackedRewards(Estimator):
             keep = lab.copy()
             keep[fold] = False
             views.append(t.with_rewards(np.where(keep, rewards, np.nan), labelled=keep))
-        with _FitPool(self, seed) as pool:
+        with _FitPool(self) as pool:
             fold_fits = pool.submit(
-                [(name, views[k]) for k in range(K) for name in members], keep_warnings=True
+                [(name, views[k], seed) for k in range(K) for name in members], keep_warnings=True
             )
             # the refits do not depend on the folds: their lanes queue behind the fold fits'
             # and go on beside the extra solves and the combination, for every member but the
@@ -416,14 +416,14 @@ class StackedRewards(Estimator):
                 if self.final != "bag"
                 else []
             )
-            refit_seeds = [
+            n_seeds = [
                 int(self.refit_seeds) if split_member(name)[0] in NETWORKS else 1
                 for _, name in refit_todo
             ]
             refit_fits = pool.submit(
                 [
                     (name, t, seed + j)
-                    for (_, name), n in zip(refit_todo, refit_seeds, strict=True)
+                    for (_, name), n in zip(refit_todo, n_seeds, strict=True)
                     for j in range(n)
                 ],
                 keep_warnings=False,
@@ -530,7 +530,7 @@ class StackedRewards(Estimator):
             if has_graph and self._uses(chosen, members, combiner, str(graph_member)):
                 m_t = members.index(str(graph_member))
                 bag[m_t, miss] = np.mean([train_missing(m_t, k) for k in all_folds], axis=0)
-            for m, name, full, fit_s in _refit_means(refit_todo, refit_seeds, refit_fits(), miss):
+            for m, name, full, fit_s in _refit_means(refit_todo, n_seeds, refit_fits(), miss):
                 if self._uses(chosen, members, combiner, name):
                     bag[m, miss] = full if self.final == "refit" else 0.5 * (bag[m, miss] + full)
                 seconds[f"refit {name}"] = fit_s
@@ -730,10 +730,10 @@ class _FitPool:
     with ``warn=False``), so it re-raises what it needs after closing the pool.
     """
 
-    def __init__(self, stack: StackedRewards, seed: int) -> None:
-        self.stack, self.seed = stack, seed
+    def __init__(self, stack: StackedRewards) -> None:
+        self.stack = stack
         self.collector = _ThreadWarnings()
-        self.n_threads = _n_threads(stack.n_jobs, 1 << 30)
+        self.n_threads = _n_threads(stack.n_jobs)
         self._pool: ThreadPoolExecutor | None = None
         self._hooks = warnings.catch_warnings()
 
@@ -752,17 +752,17 @@ class _FitPool:
 
     def submit(
         self,
-        jobs: Sequence[tuple[str, Transitions] | tuple[str, Transitions, int]],
+        jobs: Sequence[tuple[str, Transitions, int]],
         keep_warnings: bool,
     ) -> Callable[[], list[FitResult]]:
-        """Queue ``(member, data)`` or ``(member, data, seed)`` jobs (the pool's seed when not
-        given); the returned function waits for them and gives ``(estimator, seconds,
-        warnings)`` in job order. With one thread they run here and now."""
+        """Queue ``(member, data, seed)`` jobs; the returned function waits for them and gives
+        ``(estimator, seconds, warnings)`` in job order. With one thread they run here and
+        now."""
         results: list[Any] = [None] * len(jobs)
 
         def lane(indices: list[int]) -> None:
             for i in indices:
-                name, data, job_seed = _job_parts(jobs[i], self.seed)
+                name, data, job_seed = jobs[i]
                 self.collector.start()
                 est = self.stack._member(name, job_seed, None)
                 t0 = time.perf_counter()
@@ -772,8 +772,7 @@ class _FitPool:
                 results[i] = (est, fit_s, got if keep_warnings else [])
 
         lanes: dict[tuple[str, int], list[int]] = {}
-        for i, job in enumerate(jobs):
-            name, _, job_seed = _job_parts(job, self.seed)
+        for i, (name, _, job_seed) in enumerate(jobs):
             lanes.setdefault((name, job_seed), []).append(i)
         if self._pool is None:
             for indices in lanes.values():
@@ -805,23 +804,15 @@ def _refit_means(
     return out
 
 
-def _job_parts(
-    job: tuple[str, Transitions] | tuple[str, Transitions, int], seed: int
-) -> tuple[str, Transitions, int]:
-    if len(job) == 3:
-        return job[0], job[1], int(job[2])
-    return job[0], job[1], seed
-
-
-def _n_threads(n_jobs: int, n_tasks: int) -> int:
-    """``n_jobs`` threads (-1: one per usable core), at most one per task."""
+def _n_threads(n_jobs: int) -> int:
+    """``n_jobs`` threads (-1: one per usable core)."""
     if n_jobs == -1:
         try:
             cores = len(os.sched_getaffinity(0))
         except AttributeError:  # pragma: no cover - not on Linux
             cores = os.cpu_count() or 1
         n_jobs = cores
-    return max(1, min(n_jobs, n_tasks))
+    return max(1, n_jobs)
 
 
 class _ThreadWarnings:

@@ -376,10 +376,14 @@ def harmonic_solve(
             continue
         if name == "direct":
             # splu, not spsolve: the same SuperLU factorisation (bit for bit), with its fill
-            lu = spla.splu(A.tocsc())
-            x = np.asarray(lu.solve(b), dtype=np.float64)
             it = 1
-            factor_nnz = int(lu.L.nnz + lu.U.nnz)
+            try:
+                lu = spla.splu(A.tocsc())
+            except RuntimeError:  # exactly singular: no answer here, as spsolve's NaNs said
+                x = np.full(m, np.nan)
+            else:
+                x = np.asarray(lu.solve(b), dtype=np.float64)
+                factor_nnz = int(lu.L.nnz + lu.U.nnz)
         elif name == "quick_gmres":
             x, it = _krylov("gmres", A, b, x_start, tol, QUICK_GMRES_ITER)
         elif name in ("amg_gmres", "quick_amg"):
