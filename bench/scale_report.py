@@ -89,9 +89,10 @@ def write_report(rows: list[dict[str, Any]], args: argparse.Namespace, out: Path
             "Report rewritten from scale.csv (`--report-only`); the commands that made the rows "
             "are under 'What each change bought'."
             if args.report_only
-            else f"Last command: `.venv/bin/python bench/scale.py --sizes "
-            f"{' '.join(map(str, args.sizes))} --exact-max {args.exact_max} --threads "
-            f"{args.threads}` (rows of other sizes are kept from earlier runs)."
+            else "Last command: `.venv/bin/python bench/scale.py "
+            + (f"--task {args.task} " if args.task != TASK else "")
+            + f"--sizes {' '.join(map(str, args.sizes))} --exact-max {args.exact_max} "
+            f"--threads {args.threads}` (rows of other sizes are kept from earlier runs)."
         ),
         "",
         f"Machine: {machine_facts(args.threads)}. Data from `make-dataset`, 10 % labels, one "
@@ -218,6 +219,14 @@ HISTORY = [
     "before HNSW with an exact re-rank (61 s, recall 0.935, against HNSW's 67 s, 0.937: the "
     "theta-scaled energy is spread, 32 components hold 76 % of it); the fit's leave-one-out "
     "queries capped at 4,096 (fit 67 s to 33 s, MSE 4.9e-6 to 6.5e-6).",
+    "",
+    "Session 7, same command, the policy study beside it at nice 19 on one core: a profile "
+    "(py-spy) of the 100k row put half of its 40.5 s in `factor_sq_distances`, the (n, k, F) "
+    "per-factor distances, which the linear energy with p = 2 does not need (it is a weighted "
+    "squared distance over the columns), and numpy's stacked 3-D-by-vector matmul, which does "
+    "not reach BLAS. With the shortcut and 2-D products: 100k 40.5 s to 30.5 s (fit 19.9 to "
+    "15.1 s, graph 17.1 to 11.5 s), the same MSE (4.864e-06); the 10k row, 20.2 s in session "
+    "4 under the double load, is 5.8 s now.",
     "",
     "HNSW settings on the same 1M points (`bench/results/neighbour_search.md`): M 16, "
     "efConstruction 40, efSearch 49 builds and searches in 39 s at recall 0.990; M 12 / 32 / 40 "

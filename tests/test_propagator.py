@@ -48,6 +48,7 @@ def closed_form(W: np.ndarray, rewards: np.ndarray, lab: np.ndarray) -> np.ndarr
     [
         (2.0, "columns", None),
         (2.0, "columns", 3.0),
+        (2.0, "method2", 2.0),
         (1.5, "method2", 2.0),
         (np.inf, "method4", 5.0),
     ],
@@ -366,3 +367,27 @@ def test_a_graph_remembers_the_solver_that_reached_the_tolerance() -> None:
 
     gc.collect()
     assert key not in solve._SOLVED_BY
+
+
+def test_the_linear_energy_shortcut_equals_the_factor_distances() -> None:
+    """edge_energies skips the (n, k, F) factor distances for the linear energy with p = 2
+    (at any temperature); the generic path over the factor distances gives the same."""
+    from rewardprop.graph.edges import (
+        ScaledEnergy,
+        edge_energies,
+        factor_sq_distances,
+        linear_energy,
+    )
+
+    rng = np.random.default_rng(0)
+    X = rng.normal(size=(50, 7))
+    nb = rng.integers(0, 50, size=(50, 6))
+    for starts in (np.arange(7), np.array([0, 2, 3, 6])):
+        theta = rng.random(starts.size) + 0.1
+        rho = factor_sq_distances(X, X, nb, starts, 2.0)
+        for energy, c in (
+            (linear_energy(theta), 1.0),
+            (ScaledEnergy(linear_energy(theta), 4.0), 4.0),
+        ):
+            got = edge_energies(X, X, nb, starts, 2.0, energy)
+            np.testing.assert_allclose(got, c * (rho @ theta), rtol=1e-13, atol=1e-13)

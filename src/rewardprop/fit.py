@@ -26,6 +26,7 @@ from rewardprop.errors import InputError
 from rewardprop.graph.edges import (
     Energy,
     MLPEnergy,
+    contract_last,
     edge_energies,
     edge_weights,
     factor_sq_distances,
@@ -150,18 +151,20 @@ class LeaveOneOut:
         grad = np.zeros_like(theta)
         nq = self.queries.shape[0]
         for sl, rho_sq in self.rho_sq_chunks():
-            w = softmax_neg(rho_sq @ theta)
+            w = softmax_neg(contract_last(rho_sq, theta))
             r_nb = self.r[self.neighbours[sl]]
             xi = np.einsum("ij,ij->i", w, r_nb)
             err = xi - self.r[self.queries[sl]]
             total += 0.5 * float(err @ err)
             # d xi / d theta_f = -sum_k w_k (r_k - xi) rho_kf^2
             coef = err[:, None] * w * (r_nb - xi[:, None])
-            grad -= np.einsum("ij,ijf->f", coef, rho_sq)
+            grad -= coef.reshape(-1) @ rho_sq.reshape(-1, rho_sq.shape[-1])
         return total / nq, grad * theta / nq
 
     def max_weight(self, theta: F64) -> float:
-        vals = [softmax_neg(rho @ theta).max(axis=1) for _, rho in self.rho_sq_chunks()]
+        vals = [
+            softmax_neg(contract_last(rho, theta)).max(axis=1) for _, rho in self.rho_sq_chunks()
+        ]
         return float(np.concatenate(vals).mean())
 
 

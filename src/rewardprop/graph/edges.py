@@ -48,9 +48,14 @@ def factor_sq_distances(
     Returns an (n, k, F) float64 array; callers chunk the rows to bound memory.
     """
     q = np.asarray(queries, dtype=np.float64)
-    diff = np.abs(np.asarray(base, dtype=np.float64)[neighbours] - q[:, None, :])
+    diff: F64 = np.asarray(base, dtype=np.float64)[neighbours] - q[:, None, :]
     if p == 2.0:
-        return np.add.reduceat(diff * diff, factor_starts, axis=2)
+        np.square(diff, out=diff)
+        if len(factor_starts) == diff.shape[2]:
+            # one column per factor (the paper's Method 1): the reduction is the identity
+            return diff
+        return np.add.reduceat(diff, factor_starts, axis=2)
+    np.abs(diff, out=diff)
     if p == float("inf"):
         return np.maximum.reduceat(diff, factor_starts, axis=2) ** 2
     rho = np.add.reduceat(diff**p, factor_starts, axis=2) ** (1.0 / p)
@@ -78,8 +83,14 @@ class LinearEnergy:
     theta: F64
 
     def __call__(self, rho_sq: F64) -> F64:
-        out: F64 = rho_sq @ self.theta
-        return out
+        return contract_last(rho_sq, self.theta)
+
+
+def contract_last(a: F64, v: F64) -> F64:
+    """``a @ v`` over a's last axis as one 2-D product (numpy's stacked matmul of a 3-D array
+    with a vector does not reach BLAS: 2-3x slower on the fit's (n, k, F) distances)."""
+    out: F64 = (a.reshape(-1, a.shape[-1]) @ v).reshape(a.shape[:-1])
+    return out
 
 
 @dataclass(frozen=True, eq=False)
@@ -123,13 +134,42 @@ def edge_energies(
     p: float,
     energy: Energy,
 ) -> F64:
-    """f_theta(l_ij) for each query row and its neighbours, computed in row chunks."""
+    """f_theta(l_ij) for each query row and its neighbours, computed in row chunks.
+
+    The linear energy with p = 2 is a weighted squared distance over the columns, computed
+    without the (n, k, F) factor distances: a third of the work on the 88 one-column factors
+    of humanoid data (bench/results/scale.md).
+    """
     n, k = neighbours.shape
+    d = queries.shape[1]
     out = np.empty((n, k), dtype=np.float64)
-    for sl in row_chunks(n, k, queries.shape[1]):
-        rho_sq = factor_sq_distances(queries[sl], base, neighbours[sl], factor_starts, p)
-        out[sl] = energy(rho_sq)
+    theta = linear_theta(energy) if p == 2.0 else None
+    col_w = None
+    if theta is not None:
+        widths = np.diff(np.r_[factor_starts, d]).astype(np.int64)
+        col_w = np.repeat(theta, widths)
+    base64 = np.asarray(base, dtype=np.float64)
+    for sl in row_chunks(n, k, d):
+        if col_w is not None:
+            diff = base64[neighbours[sl]] - np.asarray(queries[sl], dtype=np.float64)[:, None, :]
+            np.square(diff, out=diff)
+            out[sl] = contract_last(diff, col_w)
+        else:
+            rho_sq = factor_sq_distances(queries[sl], base64, neighbours[sl], factor_starts, p)
+            out[sl] = energy(rho_sq)
     return out
+
+
+def linear_theta(energy: Energy) -> F64 | None:
+    """theta of a linear energy (also of one at another temperature), else None."""
+    scale = 1.0
+    while isinstance(energy, ScaledEnergy):
+        scale *= energy.scale
+        energy = energy.energy
+    if isinstance(energy, LinearEnergy):
+        out: F64 = energy.theta * scale if scale != 1.0 else energy.theta
+        return out
+    return None
 
 
 def top_k_by_energy(
