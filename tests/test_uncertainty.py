@@ -22,6 +22,7 @@ from rewardprop.uncertainty import (
     attach_intervals,
     coverage,
     neighbour_mean,
+    refit_shrink,
     reward_intervals,
     with_intervals,
 )
@@ -98,6 +99,28 @@ def test_every_method_gets_intervals(method: str) -> None:
         assert np.all(iv.lower >= t.rewards[lab].min()) and np.all(iv.upper <= t.rewards[lab].max())
         assert np.all((iv.lower <= pred) & (pred <= iv.upper))
     assert iv.n_calibration == len(model.heldout_) > 0
+
+
+def test_a_refit_corrected_estimate_shrinks_the_intervals_by_its_ratio() -> None:
+    """Where validation_ reports the raw fold error beside a corrected estimate (the stack),
+    the residuals are scaled by sqrt(mse / mse_folds) before calibrating; else nothing moves."""
+    t, _ = two_regions(1000, 3)
+    model = make_method("knn").fit(t)
+    assert refit_shrink(model) == 1.0  # a plain Validation has no mse_folds
+    plain = reward_intervals(model, t)
+    raw = float(model.validation_["mse"])
+    model.validation_ = {"mse": 0.25 * raw, "mse_folds": raw}
+    assert refit_shrink(model) == pytest.approx(0.5)
+    shrunk = reward_intervals(model, t)
+    inferred = ~t.labelled_mask
+    lo, hi = t.rewards[~inferred].min(), t.rewards[~inferred].max()
+    inside = inferred & (plain.lower > lo) & (plain.upper < hi)
+    np.testing.assert_allclose(shrunk.width[inside], 0.5 * plain.width[inside], rtol=1e-12)
+    np.testing.assert_allclose(shrunk.std[inferred], 0.5 * plain.std[inferred], rtol=1e-12)
+    assert shrunk.quantile == pytest.approx(plain.quantile)  # the same scores, in sigma units
+    # an estimate above the raw error (never made by the stack) does not widen them
+    model.validation_ = {"mse": 2.0 * raw, "mse_folds": raw}
+    assert refit_shrink(model) == 1.0
 
 
 def test_std_gives_the_held_out_residuals_unit_variance() -> None:

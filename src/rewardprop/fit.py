@@ -40,6 +40,7 @@ from rewardprop.graph.model import EdgeModel, candidate_count, scale_columns
 from rewardprop.graph.neighbours import knn
 from rewardprop.metrics import location_scale
 from rewardprop.seeding import make_rng
+from rewardprop.threads import map_blocks
 
 F64 = npt.NDArray[np.float64]
 I64 = npt.NDArray[np.int64]
@@ -132,7 +133,7 @@ class LeaveOneOut:
         self.chunks = row_chunks(nq, k, X.shape[1])
         self.cache: list[F64] | None = None
         if nq * k * layout.n_factors * 8 <= CACHE_BYTES:
-            self.cache = [self._rho_sq(sl) for sl in self.chunks]
+            self.cache = map_blocks(self._rho_sq, self.chunks)
 
     def _rho_sq(self, sl: slice) -> F64:
         return factor_sq_distances(
@@ -147,18 +148,25 @@ class LeaveOneOut:
     def loss_grad(self, log_theta: F64) -> tuple[float, F64]:
         theta = np.exp(log_theta)
         self.n_evaluations += 1
-        total = 0.0
-        grad = np.zeros_like(theta)
         nq = self.queries.shape[0]
-        for sl, rho_sq in self.rho_sq_chunks():
+
+        def block(i: int) -> tuple[float, F64]:
+            sl = self.chunks[i]
+            rho_sq = self.cache[i] if self.cache is not None else self._rho_sq(sl)
             w = softmax_neg(contract_last(rho_sq, theta))
             r_nb = self.r[self.neighbours[sl]]
             xi = np.einsum("ij,ij->i", w, r_nb)
             err = xi - self.r[self.queries[sl]]
-            total += 0.5 * float(err @ err)
             # d xi / d theta_f = -sum_k w_k (r_k - xi) rho_kf^2
             coef = err[:, None] * w * (r_nb - xi[:, None])
-            grad -= coef.reshape(-1) @ rho_sq.reshape(-1, rho_sq.shape[-1])
+            g: F64 = coef.reshape(-1) @ rho_sq.reshape(-1, rho_sq.shape[-1])
+            return 0.5 * float(err @ err), g
+
+        total = 0.0
+        grad = np.zeros_like(theta)
+        for part, g in map_blocks(block, range(len(self.chunks))):  # summed in block order
+            total += part
+            grad -= g
         return total / nq, grad * theta / nq
 
     def max_weight(self, theta: F64) -> float:
@@ -201,8 +209,14 @@ def fit_linear(
     n_eval = 0
 
     search_seconds = [0.0]
+    # the rounds' searches by theta: the final graph's is one of them when the best round
+    # was not the last, and is then not searched again
+    searched: dict[bytes, I64] = {}
 
     def neighbours_for(th: F64) -> I64:
+        key = th.tobytes()
+        if key in searched:
+            return searched[key]
         t0 = time.perf_counter()
         res = knn(
             scale_columns(X_train, th, layout.owner),
@@ -217,7 +231,8 @@ def fit_linear(
         e = edge_energies(
             X_train[queries], X_train, idx, layout.factor_starts, p, linear_energy(th)
         )
-        return top_k_by_energy(e, idx, k_train)[1]
+        searched[key] = top_k_by_energy(e, idx, k_train)[1]
+        return searched[key]
 
     def validate(th: F64) -> float | None:
         if X_val is None or rv is None or len(rv) == 0:

@@ -9,7 +9,13 @@ from __future__ import annotations
 
 import contextlib
 import os
-from collections.abc import Iterator
+import threading
+from collections.abc import Callable, Iterator, Sequence
+from concurrent.futures import ThreadPoolExecutor
+from typing import TypeVar
+
+T = TypeVar("T")
+R = TypeVar("R")
 
 DEFAULT_THREADS = 1
 
@@ -80,3 +86,27 @@ def faiss_threads() -> Iterator[int]:
     with threadpool_limits(limits=n, user_api="openmp"):
         faiss.omp_set_num_threads(n)
         yield n
+
+
+def usable_cores() -> int:
+    """Cores this process may run on (the affinity mask where the OS has one)."""
+    try:
+        return max(1, len(os.sched_getaffinity(0)))
+    except AttributeError:  # pragma: no cover - not on Linux
+        return max(1, os.cpu_count() or 1)
+
+
+def map_blocks(fn: Callable[[T], R], blocks: Sequence[T]) -> list[R]:
+    """``[fn(b) for b in blocks]``, on every usable core when called from the main thread.
+
+    For numpy work on row blocks (gathers, ufuncs and one-thread BLAS products release the
+    GIL): the graph's edge energies and the fit's leave-one-out loss. Results come back in
+    block order, so sums over them are the same for any core count. Called from another
+    thread (a lane of the stack's fit pool, which already runs one fit per core) it runs in
+    that thread, so that cores are not oversubscribed.
+    """
+    n = min(usable_cores(), len(blocks))
+    if n <= 1 or threading.current_thread() is not threading.main_thread():
+        return [fn(b) for b in blocks]
+    with ThreadPoolExecutor(max_workers=n, thread_name_prefix="rewardprop-block") as pool:
+        return list(pool.map(fn, blocks))

@@ -23,7 +23,9 @@ deviation for which the held-out normalised residuals have unit variance.
 Caveat: a held-out prediction comes from a fit with fewer labels than the final one (80 %
 for TRAIN and the baselines, 2/3 for the stack's nested folds), so its error tends to be
 larger than the final prediction's and the intervals tend to cover more than their
-confidence; ``bench/results/uncertainty.csv`` measures it.
+confidence. Where the method corrects its own estimate for that (the stack's
+``validation_["mse"]`` against the raw ``mse_folds``), the residuals are shrunk by the same
+ratio (:func:`refit_shrink`); ``bench/results/uncertainty.csv`` measures the coverage.
 """
 
 from __future__ import annotations
@@ -188,6 +190,27 @@ def difficulty(X: np.ndarray, calibration: I64, abs_residuals: F64, k: int = DIF
     return np.maximum(neighbour_mean(X, calibration, abs_residuals, k), floor)
 
 
+def refit_shrink(model: Any) -> float:
+    """How much smaller the answer's errors are than its held-out residuals, as the method's
+    own estimate says: ``sqrt(mse / mse_folds)`` where ``validation_`` reports both (the
+    stack, whose answer is refitted on every label and averaged over seeds while its nested
+    residuals come from single fold fits), else 1.
+
+    The residuals are scaled by it before the calibration, so that their mean square is the
+    printed estimate: the intervals and the estimate tell one story. Without it the stack's
+    90 % intervals covered 93.7 % of the hidden rewards at 10 % labels (median over the
+    study's runs, bench/results/uncertainty.md).
+    """
+    val = getattr(model, "validation_", None)
+    try:
+        mse, raw = float(val["mse"]), float(val["mse_folds"])  # type: ignore[index]
+    except (KeyError, TypeError):
+        return 1.0
+    if not (math.isfinite(mse) and math.isfinite(raw)) or raw <= 0.0 or mse <= 0.0:
+        return 1.0
+    return min(1.0, math.sqrt(mse / raw))
+
+
 def reward_intervals(
     model: Any,
     t: Transitions,
@@ -235,6 +258,7 @@ def reward_intervals(
         from crepes import ConformalRegressor
 
         residuals = np.asarray(t.rewards, dtype=np.float64)[cal] - np.asarray(held.pred)
+        residuals = residuals * refit_shrink(model)
         X = model_features(model, t) if features is None else features
         sig = difficulty(X, cal, np.abs(residuals), k)
         cr = ConformalRegressor().fit(residuals, sigmas=sig[cal])

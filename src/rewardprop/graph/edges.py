@@ -19,6 +19,7 @@ import scipy.sparse as sp
 
 from rewardprop.errors import InputError
 from rewardprop.seeding import TORCH_RNG_LOCK
+from rewardprop.threads import map_blocks
 
 F64 = npt.NDArray[np.float64]
 NORMS = (1.0, 1.5, 2.0, 2.5, float("inf"))
@@ -149,7 +150,8 @@ def edge_energies(
         widths = np.diff(np.r_[factor_starts, d]).astype(np.int64)
         col_w = np.repeat(theta, widths)
     base64 = np.asarray(base, dtype=np.float64)
-    for sl in row_chunks(n, k, d):
+
+    def block(sl: slice) -> None:
         if col_w is not None:
             diff = base64[neighbours[sl]] - np.asarray(queries[sl], dtype=np.float64)[:, None, :]
             np.square(diff, out=diff)
@@ -157,6 +159,13 @@ def edge_energies(
         else:
             rho_sq = factor_sq_distances(queries[sl], base64, neighbours[sl], factor_starts, p)
             out[sl] = energy(rho_sq)
+
+    # the MLP energy is a torch module: evaluated block by block in the caller's thread
+    if col_w is not None or isinstance(energy, LinearEnergy):
+        map_blocks(block, row_chunks(n, k, d))
+    else:
+        for sl in row_chunks(n, k, d):
+            block(sl)
     return out
 
 
