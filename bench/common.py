@@ -98,3 +98,27 @@ def study_dataset(
         folder.mkdir(parents=True, exist_ok=True)
         write_dataset(make_dataset(task, episodes, seed=seed, behaviour=behaviour), path)
     return read_dataset(path)
+
+
+def reset_peak_rss() -> None:
+    """Start a new peak-RSS window for this process (Linux: ``clear_refs`` 5 resets
+    VmHWM), so each job of a long-lived worker reports its own peak."""
+    try:
+        with open("/proc/self/clear_refs", "w") as fh:
+            fh.write("5")
+    except OSError:
+        pass
+
+
+def peak_rss_gib() -> float:
+    """This process's peak resident set since the last :func:`reset_peak_rss`, GiB.
+
+    VmHWM, not ``getrusage``'s ``ru_maxrss``: Linux carries ``ru_maxrss`` over an exec, so a
+    row run in a process forked from a parent that held a 1M-transition pool reported the
+    parent's 1.5 GiB as its own (bench/scale.py, humanoid-run 100k: 1.54 against 0.82 GiB).
+    """
+    with open("/proc/self/status") as fh:
+        for line in fh:
+            if line.startswith("VmHWM:"):
+                return int(line.split()[1]) / 2**20
+    raise RuntimeError("no VmHWM in /proc/self/status")

@@ -14,13 +14,12 @@ user waits.
 from __future__ import annotations
 
 import argparse
-import resource
 import time
 import warnings
 from pathlib import Path
 from typing import Any
 
-from common import machine_facts, markdown_table, study_dataset
+from common import machine_facts, markdown_table, peak_rss_gib, study_dataset
 from rewardprop import DEFAULT_METHOD
 from runner import CsvTable
 
@@ -83,7 +82,7 @@ def run_one(task: str, ratio: float, seed: int, n_jobs: int, repeat: int) -> dic
         **{s.replace(" ", "_") + "_s": round(seconds.get(s, 0.0), 2) for s in STAGES},
         "mse": run.mse,
         "chosen": run.model.chosen_,
-        "peak_rss_gib": round(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 2**20, 2),
+        "peak_rss_gib": round(peak_rss_gib(), 2),
     }
 
 

@@ -41,7 +41,7 @@ from typing import Any
 
 import numpy as np
 
-from common import DATA, add_study_options
+from common import DATA, add_study_options, peak_rss_gib, reset_peak_rss
 from reward_accuracy import _init_worker  # one thread for torch, BLAS and FAISS
 from runner import CsvTable, run_jobs
 
@@ -161,25 +161,6 @@ def _job(task: str, method: str, observations: str, ratio: float, seed: int) -> 
         "label_ratio": ratio,
         "seed": seed,
     }
-
-
-def reset_peak_rss() -> None:
-    """Start a new peak-RSS window for this process (Linux: ``clear_refs`` 5 resets
-    VmHWM), so each job of a long-lived worker reports its own peak."""
-    try:
-        with open("/proc/self/clear_refs", "w") as fh:
-            fh.write("5")
-    except OSError:
-        pass
-
-
-def peak_rss_gib() -> float:
-    """This process's peak resident set since the last :func:`reset_peak_rss`, GiB."""
-    with open("/proc/self/status") as fh:
-        for line in fh:
-            if line.startswith("VmHWM:"):
-                return int(line.split()[1]) / 2**20
-    raise RuntimeError("no VmHWM in /proc/self/status")
 
 
 _DATA: dict[tuple[str, str], Any] = {}

@@ -11,12 +11,11 @@ from __future__ import annotations
 
 import argparse
 import csv
-import resource
 import time
 import warnings
 from pathlib import Path
 
-from common import machine_facts, markdown_table
+from common import machine_facts, markdown_table, peak_rss_gib
 from rewardprop.data.io import read_dataset, write_dataset
 from rewardprop.data.mask import mask_rewards, score_rewards
 from rewardprop.envs import make_dataset
@@ -68,7 +67,7 @@ def main() -> None:
                 "residual": model.residual_,
                 "mse_hidden": s["mse"],
                 "mse_held_out": model.validation_["mse"],
-                "peak_rss_mib": round(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024),
+                "peak_rss_mib": round(peak_rss_gib() * 1024),
             }
         )
         assert len(filled) == len(data)

@@ -19,7 +19,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import resource
 import subprocess
 import sys
 import time
@@ -29,7 +28,7 @@ from typing import Any
 
 import numpy as np
 
-from common import episode_steps
+from common import episode_steps, peak_rss_gib
 from runner import CsvTable, optional_float
 
 HERE = Path(__file__).parent
@@ -151,7 +150,7 @@ def run_one(task: str, z: int, mode: str, threads: int, work: Path) -> dict[str,
         "total_s": load_s
         + sum(st.get(k, 0.0) for k in ("standardise", "fit", "graph", "validate", "solve"))
         + write_s,
-        "peak_rss_gib": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 2**20,
+        "peak_rss_gib": peak_rss_gib(),
         "mse_hidden": score["mse"],
         "mse_held_out": model.validation_["mse"],
         "recall": d.get("neighbour_recall"),

@@ -226,7 +226,19 @@ HISTORY = [
     "squared distance over the columns), and numpy's stacked 3-D-by-vector matmul, which does "
     "not reach BLAS. With the shortcut and 2-D products: 100k 40.5 s to 30.5 s (fit 19.9 to "
     "15.1 s, graph 17.1 to 11.5 s), the same MSE (4.864e-06); the 10k row, 20.2 s in session "
-    "4 under the double load, is 5.8 s now.",
+    "4 under the double load, is 5.8 s now. Edge energies and the leave-one-out loss then "
+    "went to row blocks on both cores (`threads.map_blocks`); with two other jobs on the two "
+    "cores that could not show, and the rows here were made so (100k: 33.5-46.4 s).",
+    "",
+    "1M humanoid-run rows (`--sizes 100000 1000000`, pool of 1,000 episodes made in 328 s): "
+    "442.5 s and 4.14 GiB against 120 s and 3 GiB, with the policy study on the other core. "
+    "The HNSW build and search (M 32 for 88 dimensions, efConstruction 40, efSearch 48, recall "
+    "0.980) took 278 s of it, the fit 105 s (its own searches 21 s), the solve 32 s (GMRES, "
+    "146 iterations, residual 9e-9): the solve is not what grows; the search in 88 dimensions "
+    "is. On the 100k theta-scaled points, nothing FAISS offers was cheaper at the same recall: "
+    "IVF-Flat with sqrt(Z) lists needed nprobe 32 for recall 0.983 (25.5 s against HNSW's "
+    "19.2 s at 0.979), HNSW M 24 0.962 in 16.7 s, efConstruction 20 0.947 in 13.5 s, 8-bit "
+    "scalar quantisation 0.956 in 17.3 s, fp16 0.978 in 16.5 s (two other jobs beside each).",
     "",
     "HNSW settings on the same 1M points (`bench/results/neighbour_search.md`): M 16, "
     "efConstruction 40, efSearch 49 builds and searches in 39 s at recall 0.990; M 12 / 32 / 40 "
