@@ -57,18 +57,24 @@ BEHAVIOUR = "replay"
 #: many steps/s on one thread as 128x128 and 2-3x as many as d3rlpy's default 256x256.
 HIDDEN_UNITS: tuple[int, ...] = (64, 64)
 
-#: Tasks and their label ratios (the paper's appendix): three Meta-World, two dm_control.
-#: door-open came last: walker-walk's oracle did not learn at this budget (return 117, below
-#: the data's mean), so a fourth task whose oracle learns was needed to rank rewards on four.
+#: The study's tasks and their label ratios (the paper's appendix): three Meta-World, one
+#: dm_control, each a task whose oracle (CRR on the true rewards) learned at this budget.
 TASKS: dict[str, float] = {
     "metaworld/drawer-open-v3": 0.10,
     "dmc/cartpole-swingup": 0.10,
     "metaworld/button-press-v3": 0.15,
+    "metaworld/plate-slide-v3": 0.10,
+}
+#: Tasks probed and left out: the oracle's seed-0 run did not learn at 20,000 steps
+#: (walker-walk 117, below the data's mean return of 301; door-open 472 and hammer 434, success
+#: 0, against 4,506 and more for the data's best episodes), so they cannot rank rewards at this
+#: budget. Their rows stay in policy.csv; ``--tasks`` still takes them.
+PROBES: dict[str, float] = {
     "dmc/walker-walk": 0.10,
     "metaworld/door-open-v3": 0.15,
-    "metaworld/plate-slide-v3": 0.10,
     "metaworld/hammer-v3": 0.10,
 }
+LABEL_RATIOS: dict[str, float] = {**TASKS, **PROBES}
 #: The reward methods; the oracle first (it is checked first: if it does not beat BC and
 #: UDS, the study measures its own pipeline, not the rewards).
 METHODS: tuple[str, ...] = tuple(
@@ -144,14 +150,12 @@ def policy_rewards(task: str, method: str, seed: int, data: Any, folder: Path = 
 
     if method == "oracle":
         return data
-    masked, truth = mask_rewards(data, TASKS[task], seed)
+    ratio = LABEL_RATIOS[task]
+    masked, truth = mask_rewards(data, ratio, seed)
     if method == "bc":
         return masked  # BC never reads a reward
-    path = (
-        folder
-        / "policy_rewards"
-        / f"{_slug(task)}_{BEHAVIOUR}_{method}_ratio{TASKS[task]:g}_seed{seed}_n{len(data)}.npz"
-    )
+    name = f"{_slug(task)}_{BEHAVIOUR}_{method}_ratio{ratio:g}_seed{seed}_n{len(data)}.npz"
+    path = folder / "policy_rewards" / name
     if path.exists():
         cached = read_arrays_npz(path)
         return masked.with_rewards(cached["rewards"], labelled=cached["labelled"])
@@ -217,7 +221,7 @@ def run_job(job: Job) -> dict[str, Any]:
         {
             "dataset": f"bench.common.study_dataset({job.task!r}{size}, behaviour={BEHAVIOUR!r})",
             "reward_method": job.method,
-            "label_ratio": TASKS[job.task],
+            "label_ratio": LABEL_RATIOS[job.task],
             "reward_seconds": reward_seconds,
             "code": code_state(),
         },
@@ -321,7 +325,7 @@ def parser() -> argparse.ArgumentParser:
         "--device", default="auto",
         help="auto (CUDA when torch sees a GPU, else CPU), cpu, cuda or cuda:N",
     )  # fmt: skip
-    ap.add_argument("--tasks", nargs="+", default=list(TASKS), choices=list(TASKS))
+    ap.add_argument("--tasks", nargs="+", default=list(TASKS), choices=list(LABEL_RATIOS))
     ap.add_argument("--methods", nargs="+", default=list(METHODS), choices=METHODS)
     ap.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2])
     ap.add_argument("--markdown-only", action="store_true", help="report from the CSV only")

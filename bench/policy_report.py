@@ -17,7 +17,17 @@ from typing import Any
 import numpy as np
 
 from common import machine_facts
-from policy import BEHAVIOUR, CONTENDERS, HIDDEN_UNITS, LABELS, RIVALS, TASKS, Job, _slug
+from policy import (
+    BEHAVIOUR,
+    CONTENDERS,
+    HIDDEN_UNITS,
+    LABEL_RATIOS,
+    LABELS,
+    PROBES,
+    RIVALS,
+    Job,
+    _slug,
+)
 
 
 def _stats(values: Sequence[float]) -> tuple[float, float, int]:
@@ -176,7 +186,7 @@ def _header(
         f"behaviour={BEHAVIOUR!r})` ({args.transitions:,} transitions of `make-dataset "
         f"--behaviour {BEHAVIOUR}`: mostly near-random and medium episodes, a few good ones); "
         "label ratios "
-        + ", ".join(f"{t.split('/')[1]} {TASKS[t]:.0%}" for t in tasks)
+        + ", ".join(f"{t.split('/')[1]} {LABEL_RATIOS[t]:.0%}" for t in tasks)
         + "; the seed picks the label mask.",
         "",
         "Measured gradient steps/s per run (one torch thread): "
@@ -217,8 +227,32 @@ def write_markdown(rows: list[dict[str, Any]], args: argparse.Namespace, command
         "Learning curves (mean over seeds, band ± std): "
         + ", ".join(f"`policy_curves_{_slug(t)}.png`" for t in tasks),
         "",
+        *probed(returns, [t for t in PROBES if t not in tasks]),
     ]
     write_text(args.results / "policy.md", "\n".join(lines))
+
+
+def probed(returns: dict[tuple[str, str], list[float]], tasks: Sequence[str]) -> list[str]:
+    """The tasks probed and left out of the study (``policy.PROBES``), with their rows."""
+    seen = [t for t in tasks if any(k[0] == t for k in returns)]
+    if not seen:
+        return []
+    out = [
+        "## Tasks probed and left out",
+        "",
+        "The oracle (CRR on the true rewards) did not learn on these at this budget, so they "
+        "cannot rank rewards; their rows stay in `policy.csv` (mean return, seeds run):",
+        "",
+        "| task | " + " | ".join(LABELS.get(m, m) for m in ("oracle", "bc", "zero")) + " |",
+        "|---|---|---|---|",
+    ]
+    for t in seen:
+        out.append(
+            f"| {t} | "
+            + " | ".join(_cell(returns.get((t, m), [])) for m in ("oracle", "bc", "zero"))
+            + " |"
+        )
+    return [*out, ""]
 
 
 def plot_curves(args: argparse.Namespace) -> None:
