@@ -391,3 +391,27 @@ def test_the_linear_energy_shortcut_equals_the_factor_distances() -> None:
         ):
             got = edge_energies(X, X, nb, starts, 2.0, energy)
             np.testing.assert_allclose(got, c * (rho @ theta), rtol=1e-13, atol=1e-13)
+
+
+def test_the_fit_does_not_search_again_for_a_theta_it_searched(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    """The final graph's neighbours reuse a round's search when the best round was not the
+    last: every search of the fit is for a different theta-scaled base."""
+    import hashlib
+
+    import rewardprop.fit as fit_module
+
+    bases: list[str] = []
+    search = fit_module.knn
+
+    def spy(base: np.ndarray, *args: object, **kwargs: object) -> object:
+        bases.append(hashlib.sha1(np.ascontiguousarray(base).tobytes()).hexdigest())
+        return search(base, *args, **kwargs)  # type: ignore[arg-type]
+
+    monkeypatch.setattr(fit_module, "knn", spy)
+    t, _ = smooth_dataset(n=400, seed=1, label_ratio=0.5)
+    m = RewardPropagator(random_state=0, k=8).fit(t)
+    vals = [h["val_mse"] for h in m.diagnostics_["fit_history"]]
+    assert int(np.nanargmin(vals)) < len(vals) - 1  # the case: the best round is not the last
+    assert len(bases) == len(set(bases)) == 3  # initial theta, rounds 2 and 3; none repeated
