@@ -231,7 +231,9 @@ HISTORY = [
     "cores that could not show, and the rows here were made so (100k: 33.5-46.4 s).",
     "",
     "1M humanoid-run rows (`--sizes 100000 1000000`, pool of 1,000 episodes made in 328 s): "
-    "442.5 s and 4.14 GiB against 120 s and 3 GiB, with the policy study on the other core. "
+    "442.5 s and 4.14 GiB against 120 s and 3 GiB, with the policy study on the other core "
+    "(the committed row, run again with VmHWM as the peak: 510.3 s and 4.10 GiB, the policy "
+    "study and a second benchmark beside it). "
     "The HNSW build and search (M 32 for 88 dimensions, efConstruction 40, efSearch 48, recall "
     "0.980) took 278 s of it, the fit 105 s (its own searches 21 s), the solve 32 s (GMRES, "
     "146 iterations, residual 9e-9): the solve is not what grows; the search in 88 dimensions "
