@@ -29,6 +29,9 @@ from policy import (
     _slug,
 )
 
+#: the oracle check's methods: CRR on the true rewards against BC and UDS
+CHECK = ("oracle", "bc", "zero")
+
 
 def _stats(values: Sequence[float]) -> tuple[float, float, int]:
     arr = np.asarray(values, dtype=np.float64)
@@ -61,7 +64,7 @@ def oracle_check(by: dict[tuple[str, str], list[float]], tasks: Sequence[str]) -
     """Can the study rank rewards? CRR on the true rewards against BC and UDS per task."""
     rows, beats, compared = [], 0, 0
     for task in tasks:
-        oracle, bc, uds = (by.get((task, m), []) for m in ("oracle", "bc", "zero"))
+        oracle, bc, uds = (by.get((task, m), []) for m in CHECK)
         if not (oracle and bc and uds):
             continue
         compared += 1
@@ -243,15 +246,11 @@ def probed(returns: dict[tuple[str, str], list[float]], tasks: Sequence[str]) ->
         "The oracle (CRR on the true rewards) did not learn on these at this budget, so they "
         "cannot rank rewards; their rows stay in `policy.csv` (mean return, seeds run):",
         "",
-        "| task | " + " | ".join(LABELS.get(m, m) for m in ("oracle", "bc", "zero")) + " |",
+        "| task | " + " | ".join(LABELS.get(m, m) for m in CHECK) + " |",
         "|---|---|---|---|",
     ]
     for t in seen:
-        out.append(
-            f"| {t} | "
-            + " | ".join(_cell(returns.get((t, m), [])) for m in ("oracle", "bc", "zero"))
-            + " |"
-        )
+        out.append(f"| {t} | " + " | ".join(_cell(returns.get((t, m), [])) for m in CHECK) + " |")
     return [*out, ""]
 
 

@@ -41,7 +41,6 @@ held-out estimate, with a warning and a ``diagnostics_["degraded"]`` entry that 
 
 from __future__ import annotations
 
-import os
 import threading
 import time
 import warnings
@@ -73,7 +72,7 @@ from rewardprop.estimator import (
 )
 from rewardprop.metrics import pearson
 from rewardprop.seeding import make_rng
-from rewardprop.threads import limited_threads
+from rewardprop.threads import limited_threads, usable_cores
 from rewardprop.validation import HeldOutPredictions
 
 F64 = npt.NDArray[np.float64]
@@ -806,13 +805,7 @@ def _refit_means(
 
 def _n_threads(n_jobs: int) -> int:
     """``n_jobs`` threads (-1: one per usable core)."""
-    if n_jobs == -1:
-        try:
-            cores = len(os.sched_getaffinity(0))
-        except AttributeError:  # pragma: no cover - not on Linux
-            cores = os.cpu_count() or 1
-        n_jobs = cores
-    return max(1, n_jobs)
+    return usable_cores() if n_jobs == -1 else max(1, n_jobs)
 
 
 class _ThreadWarnings:

@@ -140,10 +140,10 @@ class LeaveOneOut:
             self.X[self.queries[sl]], self.X, self.neighbours[sl], self.starts, self.p
         )
 
-    def rho_sq_chunks(self) -> list[tuple[slice, F64]]:
-        if self.cache is not None:
-            return list(zip(self.chunks, self.cache, strict=True))
-        return [(sl, self._rho_sq(sl)) for sl in self.chunks]
+    def rho_sq(self, i: int) -> F64:
+        """Block i's factor distances: cached, or computed now (one block in memory at a
+        time beyond CACHE_BYTES)."""
+        return self.cache[i] if self.cache is not None else self._rho_sq(self.chunks[i])
 
     def loss_grad(self, log_theta: F64) -> tuple[float, F64]:
         theta = np.exp(log_theta)
@@ -152,7 +152,7 @@ class LeaveOneOut:
 
         def block(i: int) -> tuple[float, F64]:
             sl = self.chunks[i]
-            rho_sq = self.cache[i] if self.cache is not None else self._rho_sq(sl)
+            rho_sq = self.rho_sq(i)
             w = softmax_neg(contract_last(rho_sq, theta))
             r_nb = self.r[self.neighbours[sl]]
             xi = np.einsum("ij,ij->i", w, r_nb)
@@ -171,7 +171,8 @@ class LeaveOneOut:
 
     def max_weight(self, theta: F64) -> float:
         vals = [
-            softmax_neg(contract_last(rho, theta)).max(axis=1) for _, rho in self.rho_sq_chunks()
+            softmax_neg(contract_last(self.rho_sq(i), theta)).max(axis=1)
+            for i in range(len(self.chunks))
         ]
         return float(np.concatenate(vals).mean())
 
