@@ -81,15 +81,12 @@ def make_pool(task: str = TASK, size: int = 1_000_000) -> Path:
     return path
 
 
-def run_one(task: str, z: int, mode: str, threads: int, work: Path) -> dict[str, Any]:
-    """In a fresh process: slice, mask, write, then time `infer` stage by stage."""
+def scale_input(task: str, z: int, work: Path) -> tuple[Path, Path]:
+    """The first ``z`` transitions of the task's pool with 10 % of the rewards kept (mask seed
+    0), written once to ``work``; returns the masked file and the hidden rewards' file."""
     from rewardprop.data.io import read_dataset, write_dataset
-    from rewardprop.data.mask import mask_rewards, score_rewards
-    from rewardprop.errors import DegenerateInputWarning
-    from rewardprop.study import fit_scored
-    from rewardprop.threads import set_threads
+    from rewardprop.data.mask import mask_rewards
 
-    set_threads(threads)
     tag = "" if task == TASK else task.replace("/", "_") + "_"
     src = work / f"in_{tag}{z}.npz"
     truth_path = work / f"truth_{tag}{z}.npz"
@@ -114,6 +111,20 @@ def run_one(task: str, z: int, mode: str, threads: int, work: Path) -> dict[str,
         masked, truth = mask_rewards(sliced, 0.1, seed=0)
         write_dataset(masked, src)
         np.savez(truth_path, **truth)
+    return src, truth_path
+
+
+def run_one(task: str, z: int, mode: str, threads: int, work: Path) -> dict[str, Any]:
+    """In a fresh process: slice, mask, write, then time `infer` stage by stage."""
+    from rewardprop.data.io import read_dataset, write_dataset
+    from rewardprop.data.mask import score_rewards
+    from rewardprop.errors import DegenerateInputWarning
+    from rewardprop.study import fit_scored
+    from rewardprop.threads import set_threads
+
+    set_threads(threads)
+    tag = "" if task == TASK else task.replace("/", "_") + "_"
+    src, truth_path = scale_input(task, z, work)
     t0 = time.perf_counter()
     data = read_dataset(src)
     load_s = time.perf_counter() - t0

@@ -346,3 +346,61 @@ def test_cli_bad_input_is_one_line_and_no_file(
     assert code == 2 and "is the input" in " ".join(text.split())
     code, text = run("label", source, picks, picks)
     assert code == 2 and "LABELS" in text
+
+
+def test_the_graph_strategy_reuses_trains_own_neighbours(
+    data: tuple[Transitions, np.ndarray],
+) -> None:
+    from rewardprop.active import _kept_neighbours, _symmetric_graph
+    from rewardprop.graph.neighbours import NEAREST_KEPT, knn
+    from rewardprop.uncertainty import model_features
+
+    t, _ = data
+    model = make_method("train", random_state=0).fit(t)
+    X = model_features(model, t)
+    kept = _kept_neighbours(model)
+    assert kept is not None and kept.shape == (len(t), NEAREST_KEPT)
+    # the graph's own search in the theta-scaled space is an exact k-NN there (600 nodes: flat)
+    exact = knn(X, NEAREST_KEPT, backend="flat")
+    np.testing.assert_array_equal(np.sort(kept, axis=1), np.sort(exact.indices, axis=1))
+    S_kept, h_kept = _symmetric_graph(X, 5, 0, kept)
+    S_new, h_new = _symmetric_graph(X, 5, 0, None)
+    assert (S_kept != 0).toarray().tolist() == (S_new != 0).toarray().tolist()
+    np.testing.assert_allclose(S_kept.toarray(), S_new.toarray(), rtol=1e-4, atol=1e-6)
+    assert h_kept == pytest.approx(h_new, rel=1e-4)
+    with_kept = suggest(t, 30, "graph", model=model, k=5)
+    model.nearest_ = None  # the strategy then searches X itself
+    searched = suggest(t, 30, "graph", model=model, k=5)
+    np.testing.assert_array_equal(with_kept.index, searched.index)
+
+
+def test_a_degraded_stack_answers_with_its_member_feature_space() -> None:
+    from rewardprop.uncertainty import model_features
+
+    t, _ = smooth_dataset(n=400, label_ratio=0.1, seed=3)
+    with pytest.warns(UserWarning, match="degraded"):
+        stack = make_method("stack", max_transitions=100).fit(t)
+    assert stack.alone_ is not None and stack.alone_.nearest_ is not None
+    np.testing.assert_array_equal(model_features(stack, t), model_features(stack.alone_, t))
+    np.testing.assert_array_equal(stack.transduction_, stack.alone_.transduction_)
+    full = make_method("stack", n_jobs=1).fit(t)
+    assert full.alone_ is None
+
+
+def test_gsx_matches_a_brute_force_farthest_first_traversal() -> None:
+    rng = np.random.default_rng(4)
+    X = rng.normal(size=(300, 6)) * 3.0 + 10.0  # far from the origin: the centring matters
+    lab = np.zeros(300, dtype=bool)
+    lab[rng.choice(300, 20, replace=False)] = True
+    index, dist, _ = greedy_sampling_x(X, lab, 40)
+    d2 = ((X[:, None] - X[None, lab]) ** 2).sum(-1).min(axis=1)
+    d2[lab] = -1.0
+    want, want_d = [], []
+    for _ in range(40):
+        i = int(np.argmax(d2))
+        want.append(i)
+        want_d.append(np.sqrt(d2[i]))
+        d2 = np.minimum(d2, ((X - X[i]) ** 2).sum(-1))
+        d2[i] = -1.0
+    np.testing.assert_array_equal(index, want)
+    np.testing.assert_allclose(dist, want_d, rtol=1e-4)

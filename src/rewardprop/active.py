@@ -53,9 +53,15 @@ import scipy.sparse as sp
 from rewardprop.data.transitions import Transitions
 from rewardprop.errors import InputError
 from rewardprop.estimator import check_same_data
+from rewardprop.graph.neighbours import NEAREST_KEPT
 from rewardprop.seeding import make_rng
 from rewardprop.threads import limited_threads
-from rewardprop.uncertainty import model_features, reward_intervals, standard_features
+from rewardprop.uncertainty import (
+    answering_model,
+    model_features,
+    reward_intervals,
+    standard_features,
+)
 
 F64 = npt.NDArray[np.float64]
 I64 = npt.NDArray[np.int64]
@@ -64,8 +70,11 @@ BoolArray = npt.NDArray[np.bool_]
 STRATEGIES = ("graph", "uncertainty", "gsx", "random")
 #: strategies that need a fitted method (its held-out errors)
 FITTED = ("graph", "uncertainty")
-#: graph neighbours per transition for the ``graph`` strategy
-SUGGEST_K = 10
+#: graph neighbours per transition for the ``graph`` strategy (a fitted TRAIN keeps as many
+#: from its own graph's search, so the strategy need not search again)
+SUGGEST_K = NEAREST_KEPT
+#: rows of the (rows, k, d) difference array when the kept neighbours' distances are recomputed
+NEAREST_BLOCK = 8192
 #: the ``graph`` strategy updates its scores at least this many times over a budget
 ROUNDS = 8
 #: the ``gsx`` strategy's largest pool of candidates
@@ -128,6 +137,7 @@ def suggest(
     budget = check_budget(budget, unl.size)
     started = time.perf_counter()
     details: dict[str, Any] = {"budget": budget, "seed": seed}
+    stages: dict[str, float] = {}
     with limited_threads():
         if strategy == "random":
             index = np.sort(make_rng(seed).choice(unl, budget, replace=False))
@@ -138,15 +148,22 @@ def suggest(
             details["pool"] = pool
         else:
             model = _fitted(t, model, method, seed, method_params, details)
+            clock = time.perf_counter()
             X = model_features(model, t)
+            stages["features"], clock = _lap(clock)
             iv = reward_intervals(model, t, features=X)
+            stages["intervals"], clock = _lap(clock)
             details["intervals"] = iv.summary()
             if strategy == "uncertainty":
                 index, score = _widest(iv.width, lab, budget, seed)
             else:
                 sigma = np.where(np.isfinite(iv.sigma), iv.sigma, 1.0)
-                index, score = expected_error_reduction(X, lab, sigma, budget, k, seed)
+                graph = _symmetric_graph(X, k, seed, _kept_neighbours(model))
+                stages["graph"], clock = _lap(clock)
+                index, score = expected_error_reduction(X, lab, sigma, budget, k, seed, graph)
+            stages["pick"], clock = _lap(clock)
     details["seconds"] = time.perf_counter() - started
+    details["stage_seconds"] = stages
     return Suggestion(np.asarray(index, dtype=np.int64), np.asarray(score), strategy, details)
 
 
@@ -175,6 +192,23 @@ def _fitted(
     return model
 
 
+def _kept_neighbours(model: Any) -> np.ndarray | None:
+    """A fitted TRAIN's own nearest neighbours (``nearest_``), searched in the space that
+    :func:`model_features` returns for it (theta-scaled), else None."""
+    m = answering_model(model)
+    nearest = getattr(m, "nearest_", None)
+    theta = getattr(m, "theta_", None)
+    if nearest is None or theta is None or not np.any(np.asarray(theta) > 0):
+        return None
+    return np.asarray(nearest)
+
+
+def _lap(clock: float) -> tuple[float, float]:
+    """Seconds since ``clock``, and the new clock."""
+    now = time.perf_counter()
+    return now - clock, now
+
+
 def _widest(width: F64, lab: BoolArray, budget: int, seed: int) -> tuple[I64, F64]:
     """The ``budget`` unlabelled transitions with the widest intervals (ties at random)."""
     unl = np.flatnonzero(~lab)
@@ -190,20 +224,34 @@ def _gap(d2: np.ndarray, h2: float) -> np.ndarray:
     return np.asarray(out)
 
 
-def _symmetric_graph(X: np.ndarray, k: int, seed: int) -> tuple[sp.csr_matrix, float]:
+def _symmetric_graph(
+    X: np.ndarray, k: int, seed: int, nearest: np.ndarray | None = None
+) -> tuple[sp.csr_matrix, float]:
     """The k-NN graph (self excluded) made symmetric, squared distances as values (plus a
     tiny constant so that duplicates stay edges), and the median squared distance to the
-    k-th neighbour."""
+    k-th neighbour. ``nearest``: each row's nearest rows of X, nearest first, from an earlier
+    search (a fitted TRAIN's ``nearest_``); with at least k columns they are the graph, their
+    distances recomputed, and X is not searched again."""
     from rewardprop.graph.neighbours import knn
 
     Z = X.shape[0]
-    nb = knn(X, min(k, Z - 1), seed=seed)
-    rows = np.repeat(np.arange(Z), nb.indices.shape[1])
-    d2 = nb.distances.astype(np.float64).ravel() + 1e-12
-    D = sp.csr_matrix((d2, (rows, nb.indices.ravel())), shape=(Z, Z))
+    kk = min(k, Z - 1)
+    if nearest is not None and nearest.shape == (Z, nearest.shape[1]) and nearest.shape[1] >= kk:
+        idx = np.asarray(nearest[:, :kk], dtype=np.int64)
+        dist = np.empty(idx.shape, dtype=np.float32)
+        X32 = np.asarray(X, dtype=np.float32)
+        for a in range(0, Z, NEAREST_BLOCK):
+            diff = X32[idx[a : a + NEAREST_BLOCK]] - X32[a : a + NEAREST_BLOCK, None, :]
+            dist[a : a + NEAREST_BLOCK] = np.einsum("ijk,ijk->ij", diff, diff)
+    else:
+        found = knn(X, kk, seed=seed)
+        idx, dist = found.indices, found.distances
+    rows = np.repeat(np.arange(Z), idx.shape[1])
+    d2 = dist.astype(np.float64).ravel() + 1e-12
+    D = sp.csr_matrix((d2, (rows, idx.ravel())), shape=(Z, Z))
     S: sp.csr_matrix = D.maximum(D.T).tocsr()
     S.sum_duplicates()
-    return S, float(np.median(nb.distances[:, -1]))
+    return S, float(np.median(dist[:, -1]))
 
 
 def _nearest_label_d2(X: np.ndarray, lab: BoolArray, seed: int) -> F64:
@@ -225,11 +273,19 @@ def _nearest_label_d2(X: np.ndarray, lab: BoolArray, seed: int) -> F64:
 
 
 def expected_error_reduction(
-    X: np.ndarray, lab: BoolArray, sigma: F64, budget: int, k: int = SUGGEST_K, seed: int = 0
+    X: np.ndarray,
+    lab: BoolArray,
+    sigma: F64,
+    budget: int,
+    k: int = SUGGEST_K,
+    seed: int = 0,
+    graph: tuple[sp.csr_matrix, float] | None = None,
 ) -> tuple[I64, F64]:
-    """The ``graph`` strategy (see the module's docstring): picks and their scores."""
+    """The ``graph`` strategy (see the module's docstring): picks and their scores.
+    ``graph``: the symmetric k-NN graph of X and its median k-th squared distance, if made
+    already (:func:`_symmetric_graph`)."""
     Z = X.shape[0]
-    S, h2 = _symmetric_graph(X, k, seed)
+    S, h2 = _symmetric_graph(X, k, seed) if graph is None else graph
     rows = np.repeat(np.arange(Z), np.diff(S.indptr))
     cols, d2 = S.indices, S.data
     var = np.asarray(sigma, dtype=np.float64) ** 2
@@ -286,23 +342,33 @@ def greedy_sampling_x(
         pool = np.sort(make_rng(seed).choice(unl, pool_size, replace=False))
     else:
         pool = unl
-    P = np.ascontiguousarray(X[pool], dtype=np.float32)
+    # each pick's distances as |p|^2 + |x|^2 - 2 p.x: one float32 matrix-vector product per
+    # pick (BLAS) instead of a (pool, d) difference array (bench/results/suggest_scale.md)
+    P = np.asarray(X[pool], dtype=np.float64)
+    P = np.ascontiguousarray(P - P.mean(axis=0), dtype=np.float32)  # centred: less cancellation
+    sq = np.einsum("ij,ij->i", P, P)
     picks = np.empty(budget, dtype=np.int64)
     dist = np.full(budget, np.nan)
     start = 0
+
+    def d2_to(i: int) -> npt.NDArray[np.float32]:
+        out: npt.NDArray[np.float32] = np.maximum(
+            sq + sq[i] - np.float32(2.0) * (P @ P[i]), np.float32(0.0)
+        )
+        out[i] = 0.0
+        return out
+
     if lab.any():
         d2 = _nearest_label_d2(X, lab, seed)[pool].astype(np.float32)
     else:
         # the first pick has nothing to be far from: the transition nearest the mean
-        first = int(np.argmin(((P - P.mean(axis=0)) ** 2).sum(axis=1)))
-        diff = P - P[first]
-        d2 = np.einsum("ij,ij->i", diff, diff)
+        first = int(np.argmin(sq))
+        d2 = d2_to(first)
         d2[first] = -1.0
         picks[0], start = first, 1
     for n in range(start, budget):
         i = int(np.argmax(d2))
         picks[n], dist[n] = i, math.sqrt(float(d2[i]))
-        diff = P - P[i]
-        np.minimum(d2, np.einsum("ij,ij->i", diff, diff), out=d2)
+        np.minimum(d2, d2_to(i), out=d2)
         d2[i] = -1.0
     return pool[picks], dist, int(pool.size)

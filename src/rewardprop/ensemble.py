@@ -234,6 +234,8 @@ class StackedRewards(Estimator):
     oof_ : (members, given rewards) each member's out-of-fold prediction of each given reward
         (in the order of the given rewards' indices); none depends on its own reward
     member_labels_seen_ : per member, per fold, the indices of the rewards its fit was given
+    alone_ : the first member's estimator, fitted, when the stack was not run (``degraded``),
+        else None: its feature space and graph are the answer's (``suggest``, the intervals)
     diagnostics_ : seconds per stage, fits and solves counted, each outer fold's choice, the
         members' warnings, and ``degraded`` when the stack was not run
     """
@@ -337,6 +339,7 @@ class StackedRewards(Estimator):
             "folds": 0,
         }
         self.heldout_ = HeldOutPredictions.empty()
+        self.alone_: Any = None
         self.chosen_ = "trivial"
         self.weights_: dict[str, float] = {}
         self.cv_mse_: dict[str, float] = {}
@@ -669,6 +672,7 @@ class StackedRewards(Estimator):
         val.setdefault("folds", 1 if val.get("n") else 0)
         self.validation_ = val
         self.heldout_ = est.heldout_
+        self.alone_ = est
         self.chosen_ = name
         self.diagnostics_["degraded"] = reason
         self.diagnostics_["member_diagnostics"] = {

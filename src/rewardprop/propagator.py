@@ -51,7 +51,7 @@ from rewardprop.graph.dense import DenseGraph, dense_weights
 from rewardprop.graph.edges import check_norm, edge_weights, linear_energy
 from rewardprop.graph.features import FeatureLayout, build_layout
 from rewardprop.graph.model import EdgeModel
-from rewardprop.graph.neighbours import BACKENDS, resolve_device
+from rewardprop.graph.neighbours import BACKENDS, NEAREST_KEPT, resolve_device
 from rewardprop.solve import SOLVERS, SolveResult, SparseGraph
 from rewardprop.threads import limited_threads
 from rewardprop.validation import (
@@ -186,6 +186,10 @@ class RewardPropagator(Estimator):
         Non-zeros of the final solve's sparse LU factors (0 when an iterative solver answered).
     graph_ : scipy.sparse.csr_matrix of shape (Z, Z) or None
         The row-stochastic edge weights (None in exact mode and with slices).
+    nearest_ : (Z, m) int32 array or None
+        Each node's ``m = NEAREST_KEPT`` (at most) nearest nodes in the theta-scaled feature
+        space, nearest first, from the graph's own neighbour search (None in exact mode and
+        with slices): ``suggest``'s graph strategy reuses them instead of searching again.
     diagnostics_ : dict
         Stage times, neighbour backend and recall, fit history, solver, bound violation.
     """
@@ -323,6 +327,7 @@ class RewardPropagator(Estimator):
         self.n_unreachable_ = 0
         self.factor_nnz_ = 0
         self.graph_: sp.csr_matrix | None = None
+        self.nearest_: npt.NDArray[np.int32] | None = None
         self.solver_ = "none"
 
     # ------------------------------------------------------------------------------------
@@ -391,7 +396,7 @@ class RewardPropagator(Estimator):
     ) -> _BlockResult:
         held = hold_out(lab, self.validation_fraction, self.random_state, stacklevel=5)
         model, fit = self._learn(X, rewards, held, layout, check_norm(self.norm))
-        parts = None
+        parts, nearest = None, None
         with self._stage("graph"):
             if self.exact:
                 self.diagnostics_["neighbour_backend"] = "dense"
@@ -401,6 +406,8 @@ class RewardPropagator(Estimator):
                     e, nb, res = model.graph_edges(X, episode_ids if self.episode_edges else None)
                 self.diagnostics_["neighbour_backend"] = res.backend
                 self.diagnostics_["neighbour_recall"] = res.recall
+                nearest = np.ascontiguousarray(res.indices[:, :NEAREST_KEPT], dtype=np.int32)
+                del res  # the search's k columns of indices and distances: 12 bytes per edge
                 parts = (e, nb)
                 graph = self._sparse(edge_weights(e, nb))
         scale, searched = 1.0, False  # whether fold 0 chose the scale (it then leaves the estimate)
@@ -436,7 +443,7 @@ class RewardPropagator(Estimator):
                 searched, tol=max(self.tol, VALIDATION_TOL),
             )  # fmt: skip
         W = graph.W if isinstance(graph, SparseGraph) else None
-        return _BlockResult(values, res_final, model, fit, val, W)
+        return _BlockResult(values, res_final, model, fit, val, W, nearest)
 
     # ------------------------------------------------------------------------------------
     def _collect(
@@ -477,6 +484,7 @@ class RewardPropagator(Estimator):
         self.theta_ = first.model.theta
         self.energy_ = first.model.energy
         self.graph_ = first.graph if len(results) == 1 else None
+        self.nearest_ = first.nearest if len(results) == 1 else None
         self.features_ = X_all
         d = self.diagnostics_
         d["n_slices"] = len(results)
@@ -541,3 +549,4 @@ class _BlockResult:
     fit: FitResult | None
     val: dict[str, Any]
     graph: sp.csr_matrix | None
+    nearest: npt.NDArray[np.int32] | None = None

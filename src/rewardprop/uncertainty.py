@@ -135,12 +135,20 @@ def standard_features(t: Transitions, next_observations: bool) -> F32:
     return layout.transform(t.observations, t.actions, nxt, dtype=np.float32)
 
 
+def answering_model(model: Any) -> Any:
+    """The estimator whose answer ``model`` returns: a degraded stack's member fitted alone
+    (``alone_``), else ``model``."""
+    alone = getattr(model, "alone_", None)
+    return model if alone is None else answering_model(alone)
+
+
 def model_features(model: Any, t: Transitions) -> F32:
     """The fitted method's own feature space: TRAIN's features scaled by sqrt(theta) (squared
     distances there are its edge energy), a baseline's standardised features, else (the
     stack) every standardised column the members saw."""
     from rewardprop.graph.model import scale_columns
 
+    model = answering_model(model)
     features = getattr(model, "features_", None)
     theta = getattr(model, "theta_", None)
     layout = getattr(model, "layout_", None)

@@ -29,6 +29,10 @@ FLAT_WORK = 5e10
 #: HNSW links per node: 16 in few dimensions (1M x 17: recall 0.99), 32 beyond
 #: (100k x 88: recall 0.89 with 16, 0.98 with 32, at efSearch 48)
 HNSW_M_LOW, HNSW_M_HIGH, HNSW_HIGH_DIM = 16, 32, 32
+#: nearest neighbours per node a fitted TRAIN keeps from its graph's search (``nearest_``),
+#: for ``suggest``'s graph strategy: 40 bytes per node, where a second search in 88
+#: dimensions cost 29 s at 100k (bench/results/suggest_scale.md)
+NEAREST_KEPT = 10
 
 
 @dataclass(frozen=True)
