@@ -10,7 +10,7 @@ bring the dataset to the next fraction in ``FRACTIONS``; their true rewards are 
 Resumable (``runner.CsvTable``): a job is one task, strategy and seed; its rows are appended
 when it finishes, and a rerun skips the jobs whose rows are all there.
 
-    .venv/bin/python bench/active_labelling.py --workers 2     # 15 tasks x 4 strategies x 3
+    .venv/bin/python bench/active_labelling.py --workers 2     # 15 tasks x 3 strategies x 3
     .venv/bin/python bench/active_labelling.py --plot-only     # active_labelling.md and .png
 """
 
@@ -31,6 +31,10 @@ from runner import CsvTable, run_jobs
 
 RESULTS = Path(__file__).parent / "results"
 FRACTIONS = (0.01, 0.02, 0.03, 0.05, 0.075, 0.1)
+#: the study's strategies: rewardprop's (graph), a standard one from the literature (GSx) and
+#: the reference. Uncertainty sampling is left out by default for cost (each strategy is 45
+#: jobs of about 3 minutes on 2 workers here); ``--strategies uncertainty`` adds it
+STUDY_STRATEGIES = ("graph", "gsx", "random")
 #: the issue's goal: the strategy reaches random labels' MSE at 10 % with at most 5 %
 GOAL = (0.05, 0.1)
 COLUMNS = (
@@ -106,9 +110,12 @@ def _read(table: CsvTable) -> list[dict[str, Any]]:
     return rows
 
 
-def curves(rows: list[dict[str, Any]]) -> dict[str, dict[str, tuple[list[float], list[float]]]]:
-    """Task -> strategy -> (label fractions, mean MSE over seeds)."""
+def curves(
+    rows: list[dict[str, Any]], seeds: set[int] | None = None
+) -> dict[str, dict[str, tuple[list[float], list[float]]]]:
+    """Task -> strategy -> (label fractions, mean MSE over seeds), over ``seeds`` if given."""
     out: dict[str, dict[str, tuple[list[float], list[float]]]] = {}
+    rows = [r for r in rows if seeds is None or r["seed"] in seeds]
     for task in dict.fromkeys(r["task"] for r in rows):
         out[task] = {}
         for strategy in dict.fromkeys(r["strategy"] for r in rows if r["task"] == task):
@@ -117,6 +124,47 @@ def curves(rows: list[dict[str, Any]]) -> dict[str, dict[str, tuple[list[float],
             mse = [float(np.mean([r["mse"] for r in sub if r["label_fraction"] == f])) for f in fr]
             out[task][strategy] = (fr, mse)
     return out
+
+
+def finished_seeds(rows: list[dict[str, Any]], task: str, strategy: str) -> set[int]:
+    """The seeds whose every round of ``strategy`` on ``task`` is in, up to the goal's
+    fraction."""
+    by_seed: dict[int, set[float]] = {}
+    for r in rows:
+        if r["task"] == task and r["strategy"] == strategy:
+            by_seed.setdefault(r["seed"], set()).add(r["label_fraction"])
+    return {s for s, fr in by_seed.items() if GOAL[1] in fr}
+
+
+def reach_table(rows: list[dict[str, Any]]) -> tuple[list[dict[str, Any]], dict[str, int]]:
+    """Per task, the fewest labels at which each strategy's mean MSE reaches random labels'
+    mean MSE at the goal's fraction, both over the seeds they have both finished; and per
+    strategy, the tasks where that takes at most the goal's share."""
+    table_rows: list[dict[str, Any]] = []
+    wins: dict[str, int] = {}
+    for task in dict.fromkeys(r["task"] for r in rows):
+        ref_seeds = finished_seeds(rows, task, "random")
+        if not ref_seeds:
+            continue
+        ref_cur = curves([r for r in rows if r["task"] == task], ref_seeds)[task]["random"]
+        row: dict[str, Any] = {
+            "task": task,
+            f"random MSE at {GOAL[1]:.0%}": ref_cur[1][ref_cur[0].index(GOAL[1])],
+        }
+        for strategy in dict.fromkeys(r["strategy"] for r in rows if r["task"] == task):
+            common = ref_seeds & finished_seeds(rows, task, strategy)
+            if not common:
+                row[strategy] = ""
+                continue
+            cur = curves([r for r in rows if r["task"] == task], common)[task]
+            ref = cur["random"][1][cur["random"][0].index(GOAL[1])]
+            fr, mse = cur[strategy]
+            reach = [f for f, m in zip(fr, mse, strict=True) if m <= ref]
+            row[strategy] = (f"{min(reach):.1%}" if reach else "-") + f" ({len(common)})"
+            if reach and min(reach) <= GOAL[0]:
+                wins[strategy] = wins.get(strategy, 0) + 1
+        table_rows.append(row)
+    return table_rows, wins
 
 
 def report(table: CsvTable, results: Path) -> None:
@@ -133,22 +181,12 @@ def report(table: CsvTable, results: Path) -> None:
         "",
         "Written by `bench/active_labelling.py` from `active_labelling.csv`: the fewest labels "
         f"(share of the transitions, mean over seeds) at which each strategy reaches the MSE of "
-        f"random labels at {GOAL[1]:.0%}; '-' where it does not within the study.",
+        f"random labels at {GOAL[1]:.0%}, both averaged over the seeds they have both finished "
+        "(their count in brackets); '-' where it does not within the study. The first column: "
+        f"random labels' MSE at {GOAL[1]:.0%} over all of its seeds.",
         "",
     ]
-    table_rows = []
-    wins: dict[str, int] = {}
-    for task, by in cur.items():
-        if "random" not in by or GOAL[1] not in by["random"][0]:
-            continue
-        ref = by["random"][1][by["random"][0].index(GOAL[1])]
-        row: dict[str, Any] = {"task": task, f"random MSE at {GOAL[1]:.0%}": ref}
-        for strategy, (fr, mse) in by.items():
-            reach = [f for f, m in zip(fr, mse, strict=True) if m <= ref]
-            row[strategy] = f"{min(reach):.1%}" if reach else "-"
-            if reach and min(reach) <= GOAL[0]:
-                wins[strategy] = wins.get(strategy, 0) + 1
-        table_rows.append(row)
+    table_rows, wins = reach_table(rows)
     if table_rows:
         lines += markdown_table(table_rows, list(table_rows[0]))
         lines += [
@@ -162,7 +200,8 @@ def report(table: CsvTable, results: Path) -> None:
     lines += [
         "",
         f"Rows: {len(cur)} tasks, strategies {', '.join(strategies)}, seeds "
-        f"{', '.join(map(str, seeds))} (the full study: the 15 tasks, every strategy, seeds "
+        f"{', '.join(map(str, seeds))} (the full study: the 15 tasks, strategies "
+        f"{', '.join(STUDY_STRATEGIES)}, seeds "
         "0-2; `--tasks`, `--strategies` and `--seeds` make a part of it, and a rerun adds the "
         "missing jobs).",
         "",
@@ -202,7 +241,7 @@ def parser() -> argparse.ArgumentParser:
     from rewardprop.active import STRATEGIES
 
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--strategies", nargs="+", default=list(STRATEGIES), choices=STRATEGIES)
+    ap.add_argument("--strategies", nargs="+", default=list(STUDY_STRATEGIES), choices=STRATEGIES)
     ap.add_argument("--fractions", nargs="+", type=float, default=list(FRACTIONS))
     return add_study_options(ap, TASKS, TRANSITIONS, RESULTS)
 

@@ -27,7 +27,7 @@ def test_defaults_run_the_study() -> None:
     assert (args.tasks, args.ratios, args.seeds) == (list(TASKS), [0.01, 0.05, 0.1, 0.2], [0, 1, 2])
     assert (args.results, args.data, args.transitions) == (BENCH / "results", DATA, TRANSITIONS)
     args = active_labelling.parser().parse_args([])
-    assert args.strategies == ["graph", "uncertainty", "gsx", "random"]
+    assert args.strategies == ["graph", "gsx", "random"]
     assert args.fractions[0] == 0.01 and args.fractions[-1] == 0.1 and len(args.tasks) == 15
 
 
@@ -75,3 +75,20 @@ def test_both_studies_end_to_end(tmp_path: Path) -> None:
     assert first["random"] == first["graph"]
     assert (tmp_path / "active_labelling.png").stat().st_size > 0
     assert "4 rows already in, 0 runs to make" in _run("active_labelling.py", *fractions, *common)
+
+
+def test_the_reach_table_compares_on_the_seeds_both_finished() -> None:
+    def rows(strategy: str, seed: int, mse: tuple[float, float]) -> list[dict[str, object]]:
+        return [
+            {"task": "t", "strategy": strategy, "seed": seed, "label_fraction": f, "mse": m}
+            for f, m in zip((0.05, 0.1), mse, strict=True)
+        ]
+
+    # random: seed 0 reaches 1.0 at 10 %, seed 1 only 3.0; graph has only seed 0 (0.9 at 5 %)
+    table = rows("random", 0, (2.0, 1.0)) + rows("random", 1, (4.0, 3.0))
+    table += rows("graph", 0, (0.9, 0.5)) + rows("graph", 1, (5.0, 4.5))[:1]
+    out, wins = active_labelling.reach_table(table)
+    assert out[0]["random MSE at 10%"] == 2.0  # both random seeds
+    # against seed 0's 1.0, not the mean 2.0 that graph's unfinished seed 1 never met
+    assert out[0]["graph"] == "5.0% (1)" and out[0]["random"] == "10.0% (2)"
+    assert wins == {"graph": 1}

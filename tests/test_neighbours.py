@@ -83,3 +83,26 @@ def test_cuda_search_and_fit_match_cpu() -> None:
     cpu = RewardPropagator(k=8, device="cpu").fit(t)
     gpu = RewardPropagator(k=8, device="cuda").fit(t)
     np.testing.assert_allclose(gpu.transduction_, cpu.transduction_, atol=1e-5)
+
+
+@pytest.mark.parametrize("backend", ["flat", "hnsw"])
+def test_blocked_queries_search_one_index(backend: str, monkeypatch: pytest.MonkeyPatch) -> None:
+    from rewardprop.graph import neighbours
+
+    rng = np.random.default_rng(5)
+    base = rng.normal(size=(500, 6)).astype(np.float32)
+    queries = rng.normal(size=(700, 6))
+    rows = np.sort(rng.choice(700, 350, replace=False))
+    whole = knn(base, 4, queries=queries[rows], backend=backend)
+    built = []
+    real = neighbours._faiss_index
+
+    def counted(*args: object) -> object:
+        built.append(args)
+        return real(*args)  # type: ignore[arg-type]
+
+    monkeypatch.setattr(neighbours, "_faiss_index", counted)
+    blocked = knn(base, 4, queries=queries, query_rows=rows, query_block=64, backend=backend)
+    assert len(built) == 1  # 6 blocks, one index
+    np.testing.assert_array_equal(blocked.indices, whole.indices)
+    np.testing.assert_array_equal(blocked.distances, whole.distances)

@@ -212,8 +212,9 @@ def test_ctrl_c_at_any_moment_is_one_line_and_leaves_nothing(
         # on a loaded machine the signal can land before Python has installed its handler:
         # the process ends at once, silently, with nothing written
         assert text == "", text
-    elif proc.returncode == 1 and "rewardprop" not in text:
-        # ... or while Python itself still starts (site imports), before any of our code
+    elif proc.returncode == 1 and "_entry.py" not in text:
+        # ... or while Python itself still starts (site imports, or the import statement that
+        # finds the entry point), before the entry point's handler can run
         assert text.rstrip().endswith("KeyboardInterrupt"), text
     else:
         assert "Traceback" not in text

@@ -266,9 +266,9 @@ def _nearest_label_d2(X: np.ndarray, lab: BoolArray, seed: int) -> F64:
         return out
     base = np.ascontiguousarray(X[lab], dtype=np.float32)
     rest = np.flatnonzero(~lab)
-    for a in range(0, rest.size, QUERY_BLOCK):
-        rows = rest[a : a + QUERY_BLOCK]
-        out[rows] = knn(base, 1, queries=X[rows], seed=seed).distances[:, 0]
+    if rest.size:
+        found = knn(base, 1, queries=X, query_rows=rest, query_block=QUERY_BLOCK, seed=seed)
+        out[rest] = found.distances[:, 0]
     return out
 
 

@@ -168,7 +168,8 @@ def model_features(model: Any, t: Transitions) -> F32:
 
 def neighbour_mean(X: np.ndarray, base_rows: I64, values: F64, k: int, seed: int = 0) -> F64:
     """For every row of X, the mean of ``values`` over its k nearest rows among ``base_rows``
-    (a base row leaves itself out), by FAISS in blocks of :data:`QUERY_BLOCK` queries."""
+    (a base row leaves itself out), by FAISS: one index, queried :data:`QUERY_BLOCK` rows at a
+    time."""
     from rewardprop.graph.neighbours import knn
 
     n = X.shape[0]
@@ -183,10 +184,9 @@ def neighbour_mean(X: np.ndarray, base_rows: I64, values: F64, k: int, seed: int
     others = np.ones(n, dtype=bool)
     others[base_rows] = False
     rest = np.flatnonzero(others)
-    for a in range(0, rest.size, QUERY_BLOCK):
-        rows = rest[a : a + QUERY_BLOCK]
-        idx = knn(base, k, queries=X[rows], seed=seed).indices
-        out[rows] = values[idx].mean(axis=1)
+    if rest.size:
+        idx = knn(base, k, queries=X, query_rows=rest, query_block=QUERY_BLOCK, seed=seed).indices
+        out[rest] = values[idx].mean(axis=1)
     return out
 
 

@@ -77,12 +77,11 @@ def _faiss_search(
     base: np.ndarray, queries: np.ndarray, k: int, backend: str, seed: int
 ) -> tuple[np.ndarray, np.ndarray]:
     with faiss_threads():
-        return _faiss_search_inner(base, queries, k, backend, seed)
+        return _faiss_query(_faiss_index(base, k, backend, seed), base, queries, k)
 
 
-def _faiss_search_inner(
-    base: np.ndarray, queries: np.ndarray, k: int, backend: str, seed: int
-) -> tuple[np.ndarray, np.ndarray]:
+def _faiss_index(base: np.ndarray, k: int, backend: str, seed: int) -> Any:
+    """A FAISS index of ``base`` (float32, C-contiguous) for k-NN queries."""
     import faiss
 
     d = base.shape[1]
@@ -106,11 +105,19 @@ def _faiss_search_inner(
         index.train(train)
         index.nprobe = max(8, nlist // 16)
     index.add(base)
+    return index
+
+
+def _faiss_query(
+    index: Any, base: np.ndarray, queries: np.ndarray, k: int
+) -> tuple[np.ndarray, np.ndarray]:
+    import faiss
+
     dist, idx = index.search(queries, k)
     if (idx < 0).any():
         # an approximate index can come back short: redo those rows exactly
         bad = np.flatnonzero((idx < 0).any(axis=1))
-        flat = faiss.IndexFlatL2(d)
+        flat = faiss.IndexFlatL2(base.shape[1])
         flat.add(base)
         dist[bad], idx[bad] = flat.search(queries[bad], k)
     return dist, idx.astype(np.int64)
@@ -144,6 +151,7 @@ def knn(
     seed: int = 0,
     recall_sample: int = 0,
     query_rows: np.ndarray | None = None,
+    query_block: int | None = None,
 ) -> SearchResult:
     """The k nearest base points of each query (of each base point, self excluded, if no queries).
 
@@ -152,7 +160,11 @@ def knn(
     base : (n, d) array, converted to C-contiguous float32
     k : neighbours per query
     queries : (m, d) array or None for a self-search
-    query_rows : for a self-search, only these base rows are queried (self still excluded)
+    query_rows : only these rows are queried: of the base in a self-search (self still
+        excluded), else of ``queries``
+    query_block : with ``queries``, convert and search this many query rows at a time against
+        one index (an index is built once, however many blocks; the float32 copy of the
+        queries is one block's)
     backend : ``auto`` (flat up to FLAT_WORK query-base pairs x dimensions, HNSW beyond;
         torch on CUDA),
         ``flat``,
@@ -164,31 +176,54 @@ def knn(
     base32 = np.ascontiguousarray(base, dtype=np.float32)
     self_search = queries is None
     own = np.arange(base32.shape[0]) if query_rows is None else np.asarray(query_rows)
-    if queries is not None:
-        q32 = np.ascontiguousarray(queries, dtype=np.float32)
-    elif query_rows is None:
-        q32 = base32
+    if queries is None:
+        source: np.ndarray = base32
+        rows: np.ndarray | None = None if query_rows is None else own
     else:
-        q32 = np.ascontiguousarray(base32[own])
+        source = queries
+        rows = None if query_rows is None else np.asarray(query_rows)
+    m = source.shape[0] if rows is None else rows.size
+
+    def take(a: int, b: int) -> np.ndarray:
+        """Query rows a..b-1 as float32, C-contiguous."""
+        part = source[a:b] if rows is None else source[rows[a:b]]
+        return np.ascontiguousarray(part, dtype=np.float32)
+
     n = base32.shape[0]
     k_ask = k + 1 if self_search else k
     if k_ask > n:
         raise InputError("k", f"k={k} needs {k_ask} base points but there are {n}", "lower k")
     chosen: str = backend
     if backend == "auto":
-        exact_cpu = "flat" if n * q32.shape[0] * base32.shape[1] <= FLAT_WORK else "hnsw"
+        exact_cpu = "flat" if n * m * base32.shape[1] <= FLAT_WORK else "hnsw"
         chosen = "torch" if device.startswith("cuda") else exact_cpu
-    if chosen == "torch":
-        dist, idx = _torch_search(base32, q32, k_ask, device)
-    else:
-        dist, idx = _faiss_search(base32, q32, k_ask, chosen, seed)
+    step = m if self_search or query_block is None else max(1, int(query_block))
+    blocks = [(a, min(m, a + step)) for a in range(0, m, step)] or [(0, 0)]
+    with faiss_threads():
+        index = None if chosen == "torch" else _faiss_index(base32, k_ask, chosen, seed)
+
+        def search(a: int, b: int) -> tuple[np.ndarray, np.ndarray]:
+            if index is None:
+                return _torch_search(base32, take(a, b), k_ask, device)
+            return _faiss_query(index, base32, take(a, b), k_ask)
+
+        if len(blocks) == 1:  # no second (m, k) copy: the 1M graph search's is 400 MB
+            dist, idx = search(*blocks[0])
+        else:
+            dist = np.empty((m, k_ask), dtype=np.float32)
+            idx = np.empty((m, k_ask), dtype=np.int64)
+            for a, b in blocks:
+                dist[a:b], idx[a:b] = search(a, b)
     if self_search:
         idx, dist = _drop_self(idx, dist, own, k)
     recall = None
     if recall_sample > 0 and chosen in {"hnsw", "ivf"}:
         rng = make_rng(seed)
-        sample = rng.choice(q32.shape[0], min(recall_sample, q32.shape[0]), replace=False)
-        exact_d, exact_i = _faiss_search(base32, q32[sample], k_ask, "flat", seed)
+        sample = np.sort(rng.choice(m, min(recall_sample, m), replace=False))
+        q_sample = np.ascontiguousarray(
+            source[sample] if rows is None else source[rows[sample]], dtype=np.float32
+        )
+        exact_d, exact_i = _faiss_search(base32, q_sample, k_ask, "flat", seed)
         if self_search:
             exact_i, exact_d = _drop_self(exact_i, exact_d, own[sample], k)
         hits = [len(np.intersect1d(a, b)) for a, b in zip(idx[sample], exact_i, strict=True)]
