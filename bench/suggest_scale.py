@@ -96,13 +96,13 @@ def run_size(task: str, z: int, budget: int, strategies: list[str]) -> list[dict
     return rows
 
 
-def report(rows: list[dict[str, Any]], results: Path, command: str) -> None:
+def report(rows: list[dict[str, Any]], results: Path, note: str) -> None:
     lines = [
         "# Suggest at scale: seconds and memory per strategy",
         "",
         f"Machine: {machine_facts()}.",
         "",
-        f"Command: `{command}`",
+        note,
         "",
         "Inputs: `bench/scale.py`'s (the first Z transitions of the task's pool, 10 % labels). "
         "`fit_s`: the default method of `infer` fitted once (TRAIN alone beyond "
@@ -126,14 +126,19 @@ def main() -> None:
     ap.add_argument("--budget", type=int, default=10_000)
     ap.add_argument("--strategies", nargs="+", default=list(STRATEGIES), choices=STRATEGIES)
     ap.add_argument("--results", type=Path, default=RESULTS)
+    ap.add_argument("--note", default="", help="what ran beside it, for the report")
+    ap.add_argument("--report-only", action="store_true", help="rewrite the md from the CSV")
     ap.add_argument("--one", type=int, help=argparse.SUPPRESS)
     args = ap.parse_args()
+    table = CsvTable(args.results / "suggest_scale.csv", COLUMNS, types=TYPES)
+    if args.report_only:
+        report(table.read(), args.results, args.note)
+        return
     if args.one:
         rows = run_size(args.task, args.one, min(args.budget, args.one // 2), args.strategies)
         print("RESULT " + json.dumps(rows), flush=True)
         return
     make_pool(args.task, max(args.sizes))
-    table = CsvTable(args.results / "suggest_scale.csv", COLUMNS, types=TYPES)
     keep = {(args.task, z) for z in args.sizes}
     rows = [r for r in table.read() if (r["task"], r["Z"]) not in keep]
     for z in args.sizes:
@@ -148,7 +153,7 @@ def main() -> None:
         print(proc.stdout[-3000:], flush=True)
     table.rewrite(rows)
     command = "OMP_NUM_THREADS=1 .venv/bin/python bench/suggest_scale.py " + " ".join(sys.argv[1:])
-    report(table.read(), args.results, command)
+    report(table.read(), args.results, f"Command: `{command}`. {args.note}")
 
 
 if __name__ == "__main__":
