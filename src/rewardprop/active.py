@@ -324,7 +324,9 @@ def expected_error_reduction(
         n += take.size
         picked[take] = True
         dl[take] = 0.0
-        hit = np.isin(rows, take)
+        marked = np.zeros(Z, dtype=bool)
+        marked[take] = True
+        hit = marked[rows]  # the edges out of this round's picks (np.isin sorted all Z k rows)
         np.minimum.at(dl, cols[hit], d2[hit])
         blocked[cols[hit]] = True
     return np.concatenate(chosen), np.concatenate(scores)
