@@ -234,6 +234,17 @@ def test_degrades_with_a_warning_and_a_record() -> None:
         est = fast(max_transitions=100).fit(t)
     assert est.chosen_ == "train" and "max_transitions" in est.diagnostics_["degraded"]
     assert est.validation_["n"] > 0  # the member's own held-out estimate
+    # beyond the size limit TRAIN is fitted as the scale study measures it: no next states,
+    # unless they were asked for
+    assert t.next_observations is not None
+    with pytest.warns(UserWarning, match="stack degraded"):
+        est = StackedRewards(member_params=FAST, max_transitions=100).fit(t)
+    assert est.next_observations_ is False and est.alone_.next_observations is False
+    plain = make_method("train", random_state=0, **FAST.get("train", {})).fit(t)
+    np.testing.assert_array_equal(est.transduction_, plain.transduction_)
+    with pytest.warns(UserWarning, match="stack degraded"):
+        asked = fast(max_transitions=100, next_observations=True).fit(t)
+    assert asked.next_observations_ is True and asked.alone_.next_observations is True
     few, _ = smooth_dataset(n=200, label_ratio=0.05, seed=6)
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")

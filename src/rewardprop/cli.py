@@ -201,7 +201,8 @@ NextObsOpt = Annotated[
     typer.Option(
         "--next-obs/--no-next-obs",
         help="every method also sees next_observations (the state after the step); "
-        "default: the stack uses them when IN has them, the others do not",
+        "default: the stack uses them when IN has them (not beyond its 50,000-transition "
+        "limit, where it fits TRAIN alone), the others do not",
     ),
 ]
 MethodOpt = Annotated[

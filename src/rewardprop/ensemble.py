@@ -199,7 +199,8 @@ class StackedRewards(Estimator):
         ``refit_seeds - 1`` more fits of each of them (in threads).
     max_transitions : int or None, default 50000
         Above this many transitions only the first member is fitted (with its own held-out
-        estimate), with a warning; None never degrades.
+        estimate), with a warning; None never degrades. That fit uses ``next_observations``
+        only when they were asked for (True), so that it is the fit the scale study measures.
     member_params : dict or None
         Extra parameters per member name, e.g. ``{"train": {"k": 16}}``.
     next_observations : bool or None, default None
@@ -665,6 +666,11 @@ class StackedRewards(Estimator):
         # too few labels is degenerate input; too many transitions is a stated cost limit
         category = UserWarning if "max_transitions" in reason else DegenerateInputWarning
         warnings.warn(f"stack degraded: {reason}", category, stacklevel=4)
+        if "max_transitions" in reason and self.next_observations is None:
+            # the cost limit's fit is the one the scale rows measure: next states, which double
+            # the graph's columns (humanoid-run 1M: 870 s, 4.65 GiB with them, under load),
+            # only when asked for (TRAIN with them at 10k: 0.94x the MSE, geometric mean)
+            self.next_observations_ = False
         est = self._member(name, seed, self.validation_fraction)
         est.fit(t)
         self.transduction_ = np.asarray(est.transduction_, dtype=np.float64)
