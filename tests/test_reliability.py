@@ -208,14 +208,13 @@ def test_ctrl_c_at_any_moment_is_one_line_and_leaves_nothing(
     proc.send_signal(signal.SIGINT)
     _, err = proc.communicate(timeout=120)
     text = err.decode()
-    if proc.returncode == -signal.SIGINT:
-        # on a loaded machine the signal can land before Python has installed its handler:
-        # the process ends at once, silently, with nothing written
-        assert text == "", text
-    elif proc.returncode == 1 and "_entry.py" not in text:
-        # ... or while Python itself still starts (site imports, or the import statement that
-        # finds the entry point), before the entry point's handler can run
-        assert text.rstrip().endswith("KeyboardInterrupt"), text
+    if proc.returncode in (-signal.SIGINT, 1) and "_entry.py" not in text:
+        # on a loaded machine the signal can land before the entry point's handler runs:
+        # before Python has installed its own (the process ends at once, silently), or while
+        # Python still starts (site imports, or the import statement that finds the entry
+        # point: a traceback of those frames only, then exit 1 or, since Python 3.8, death by
+        # the re-raised SIGINT)
+        assert text == "" or text.rstrip().endswith("KeyboardInterrupt"), text
     else:
         assert "Traceback" not in text
         assert proc.returncode == 130, text
