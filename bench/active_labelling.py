@@ -146,17 +146,15 @@ def reach_table(rows: list[dict[str, Any]]) -> tuple[list[dict[str, Any]], dict[
         ref_seeds = finished_seeds(rows, task, "random")
         if not ref_seeds:
             continue
-        ref_cur = curves([r for r in rows if r["task"] == task], ref_seeds)[task]["random"]
-        row: dict[str, Any] = {
-            "task": task,
-            f"random MSE at {GOAL[1]:.0%}": ref_cur[1][ref_cur[0].index(GOAL[1])],
-        }
-        for strategy in dict.fromkeys(r["strategy"] for r in rows if r["task"] == task):
-            common = ref_seeds & finished_seeds(rows, task, strategy)
+        task_rows = [r for r in rows if r["task"] == task]
+        fr, mse = curves(task_rows, ref_seeds)[task]["random"]
+        row: dict[str, Any] = {"task": task, f"random MSE at {GOAL[1]:.0%}": mse[fr.index(GOAL[1])]}
+        for strategy in dict.fromkeys(r["strategy"] for r in task_rows):
+            common = ref_seeds & finished_seeds(task_rows, task, strategy)
             if not common:
                 row[strategy] = ""
                 continue
-            cur = curves([r for r in rows if r["task"] == task], common)[task]
+            cur = curves(task_rows, common)[task]
             ref = cur["random"][1][cur["random"][0].index(GOAL[1])]
             fr, mse = cur[strategy]
             reach = [f for f, m in zip(fr, mse, strict=True) if m <= ref]

@@ -12,7 +12,9 @@ flight; a rerun reads the CSV back and skips every job whose key is already ther
 from __future__ import annotations
 
 import csv
+import json
 import os
+import subprocess
 import sys
 import traceback
 from collections.abc import Callable, Hashable, Iterable, Mapping, Sequence
@@ -148,3 +150,24 @@ def run_jobs(
                     finished_count += 1
                 submit_next()
     return finished_count
+
+
+#: the line a benchmark's child process prints its result on (one JSON value)
+RESULT_PREFIX = "RESULT "
+
+
+def emit_result(value: Any) -> None:
+    """Print ``value`` as the child's result line (read back by :func:`result_of`)."""
+    print(RESULT_PREFIX + json.dumps(value), flush=True)
+
+
+def result_of(cmd: Sequence[str], what: str) -> tuple[Any, str]:
+    """Run a child process that measures one thing in its own memory (peak RSS is then its
+    own) and return its last result line's value and its stdout; a failure prints the
+    child's output tails and ends the run, naming ``what``."""
+    proc = subprocess.run(list(cmd), capture_output=True, text=True, check=False)
+    lines = [ln for ln in proc.stdout.splitlines() if ln.startswith(RESULT_PREFIX)]
+    if proc.returncode != 0 or not lines:
+        print(proc.stdout[-2000:], proc.stderr[-4000:], file=sys.stderr)
+        raise SystemExit(f"{what} failed")
+    return json.loads(lines[-1].removeprefix(RESULT_PREFIX)), proc.stdout

@@ -18,8 +18,6 @@ bench/data/ (not committed); smaller Z are prefixes of it.
 from __future__ import annotations
 
 import argparse
-import json
-import subprocess
 import sys
 import time
 import warnings
@@ -29,7 +27,7 @@ from typing import Any
 import numpy as np
 
 from common import episode_steps, peak_rss_gib
-from runner import CsvTable, optional_float
+from runner import CsvTable, emit_result, optional_float, result_of
 
 HERE = Path(__file__).parent
 TASK = "metaworld/drawer-open-v3"
@@ -194,7 +192,7 @@ def main() -> None:
     work.mkdir(parents=True, exist_ok=True)
     if args.one:
         row = run_one(args.task, int(args.one[0]), args.one[1], args.threads, work)
-        print("RESULT " + json.dumps(row), flush=True)
+        emit_result(row)
         return
     make_pool(args.task, max(args.sizes))
     out = HERE / "results"
@@ -207,27 +205,10 @@ def main() -> None:
         for mode in ("default", "exact"):
             if mode == "exact" and z > args.exact_max:
                 continue
-            proc = subprocess.run(
-                [
-                    sys.executable,
-                    __file__,
-                    "--one",
-                    str(z),
-                    mode,
-                    "--threads",
-                    str(args.threads),
-                    "--task",
-                    args.task,
-                ],
-                capture_output=True,
-                text=True,
-                check=False,
-            )
-            lines = [ln for ln in proc.stdout.splitlines() if ln.startswith("RESULT ")]
-            if proc.returncode != 0 or not lines:
-                print(proc.stdout[-2000:], proc.stderr[-4000:], file=sys.stderr)
-                raise SystemExit(f"Z={z} {mode} failed")
-            rows.append(json.loads(lines[-1].removeprefix("RESULT ")))
+            cmd = [sys.executable, __file__, "--one", str(z), mode]
+            cmd += ["--threads", str(args.threads), "--task", args.task]
+            row, _ = result_of(cmd, f"Z={z} {mode}")
+            rows.append(row)
             print(
                 {k: (round(v, 3) if isinstance(v, float) else v) for k, v in rows[-1].items()},
                 flush=True,

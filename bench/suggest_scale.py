@@ -16,8 +16,6 @@ the fit's memory is still held, as it is for a user of ``suggest``). Rows go to
 from __future__ import annotations
 
 import argparse
-import json
-import subprocess
 import sys
 import time
 import warnings
@@ -25,7 +23,7 @@ from pathlib import Path
 from typing import Any
 
 from common import machine_facts, markdown_table, peak_rss_gib, reset_peak_rss
-from runner import CsvTable, optional_float
+from runner import CsvTable, emit_result, optional_float, result_of
 from scale import HERE, TASK, make_pool, scale_input
 
 COLUMNS = (
@@ -136,7 +134,7 @@ def main() -> None:
         return
     if args.one:
         rows = run_size(args.task, args.one, min(args.budget, args.one // 2), args.strategies)
-        print("RESULT " + json.dumps(rows), flush=True)
+        emit_result(rows)
         return
     make_pool(args.task, max(args.sizes))
     keep = {(args.task, z) for z in args.sizes}
@@ -144,13 +142,9 @@ def main() -> None:
     for z in args.sizes:
         cmd = [sys.executable, __file__, "--one", str(z), "--task", args.task]
         cmd += ["--budget", str(args.budget), "--strategies", *args.strategies]
-        proc = subprocess.run(cmd, capture_output=True, text=True, check=False)
-        found = [ln for ln in proc.stdout.splitlines() if ln.startswith("RESULT ")]
-        if proc.returncode != 0 or not found:
-            print(proc.stdout[-2000:], proc.stderr[-4000:], file=sys.stderr)
-            raise SystemExit(f"Z={z} failed")
-        rows += json.loads(found[-1].removeprefix("RESULT "))
-        print(proc.stdout[-3000:], flush=True)
+        found, stdout = result_of(cmd, f"Z={z}")
+        rows += found
+        print(stdout[-3000:], flush=True)
     table.rewrite(rows)
     command = "OMP_NUM_THREADS=1 .venv/bin/python bench/suggest_scale.py " + " ".join(sys.argv[1:])
     report(table.read(), args.results, f"Command: `{command}`. {args.note}")

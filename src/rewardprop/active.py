@@ -236,7 +236,7 @@ def _symmetric_graph(
 
     Z = X.shape[0]
     kk = min(k, Z - 1)
-    if nearest is not None and nearest.shape == (Z, nearest.shape[1]) and nearest.shape[1] >= kk:
+    if nearest is not None and nearest.shape[0] == Z and nearest.shape[1] >= kk:
         idx = np.asarray(nearest[:, :kk], dtype=np.int64)
         dist = np.empty(idx.shape, dtype=np.float32)
         X32 = np.asarray(X, dtype=np.float32)

@@ -664,9 +664,10 @@ class StackedRewards(Estimator):
         self, t: Transitions, name: str, seed: int, reason: str, started: float
     ) -> StackedRewards:
         # too few labels is degenerate input; too many transitions is a stated cost limit
-        category = UserWarning if "max_transitions" in reason else DegenerateInputWarning
+        too_large = "max_transitions" in reason
+        category = UserWarning if too_large else DegenerateInputWarning
         warnings.warn(f"stack degraded: {reason}", category, stacklevel=4)
-        if "max_transitions" in reason and self.next_observations is None:
+        if too_large and self.next_observations is None:
             # the cost limit's fit is the one the scale rows measure: next states, which double
             # the graph's columns (humanoid-run 1M: 870 s, 4.65 GiB with them, under load),
             # only when asked for (TRAIN with them at 10k: 0.94x the MSE, geometric mean)

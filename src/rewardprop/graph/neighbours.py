@@ -184,9 +184,9 @@ def knn(
         rows = None if query_rows is None else np.asarray(query_rows)
     m = source.shape[0] if rows is None else rows.size
 
-    def take(a: int, b: int) -> np.ndarray:
-        """Query rows a..b-1 as float32, C-contiguous."""
-        part = source[a:b] if rows is None else source[rows[a:b]]
+    def take(pos: slice | np.ndarray) -> np.ndarray:
+        """The query rows at positions ``pos`` of the query set, float32, C-contiguous."""
+        part = source[pos] if rows is None else source[rows[pos]]
         return np.ascontiguousarray(part, dtype=np.float32)
 
     n = base32.shape[0]
@@ -204,8 +204,8 @@ def knn(
 
         def search(a: int, b: int) -> tuple[np.ndarray, np.ndarray]:
             if index is None:
-                return _torch_search(base32, take(a, b), k_ask, device)
-            return _faiss_query(index, base32, take(a, b), k_ask)
+                return _torch_search(base32, take(slice(a, b)), k_ask, device)
+            return _faiss_query(index, base32, take(slice(a, b)), k_ask)
 
         if len(blocks) == 1:  # no second (m, k) copy: the 1M graph search's is 400 MB
             dist, idx = search(*blocks[0])
@@ -220,10 +220,7 @@ def knn(
     if recall_sample > 0 and chosen in {"hnsw", "ivf"}:
         rng = make_rng(seed)
         sample = np.sort(rng.choice(m, min(recall_sample, m), replace=False))
-        q_sample = np.ascontiguousarray(
-            source[sample] if rows is None else source[rows[sample]], dtype=np.float32
-        )
-        exact_d, exact_i = _faiss_search(base32, q_sample, k_ask, "flat", seed)
+        exact_d, exact_i = _faiss_search(base32, take(sample), k_ask, "flat", seed)
         if self_search:
             exact_i, exact_d = _drop_self(exact_i, exact_d, own[sample], k)
         hits = [len(np.intersect1d(a, b)) for a, b in zip(idx[sample], exact_i, strict=True)]
