@@ -20,12 +20,13 @@ import argparse
 import math
 import time
 import warnings
+from collections import Counter
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-from common import add_study_options, markdown_table, study_dataset
+from common import add_study_options, cpu_model, markdown_table, study_dataset
 from reward_accuracy import TASKS, TRANSITIONS
 from runner import CsvTable, run_jobs
 
@@ -47,6 +48,7 @@ COLUMNS = (
     "heldout_mse",
     "fit_seconds",
     "suggest_seconds",
+    "machine",
 )
 
 Job = tuple[str, str, int, tuple[float, ...], int, str]
@@ -84,6 +86,7 @@ def work(job: Job) -> list[dict[str, Any]]:
                 "heldout_mse": run.heldout_mse,
                 "fit_seconds": run.seconds,
                 "suggest_seconds": 0.0,
+                "machine": cpu_model(),
             }
             rows.append(row)
             if i + 1 == len(fractions):
@@ -203,7 +206,10 @@ def report(table: CsvTable, results: Path) -> None:
         "0-2; `--tasks`, `--strategies` and `--seeds` make a part of it, and a rerun adds the "
         "missing jobs).",
         "",
-        f"Machine: {machine_facts()}.",
+        "Machines (the CSV's `machine` column; the seconds and the last digits of the MSE "
+        "depend on it): "
+        + ", ".join(f"{m} ({n} rows)" for m, n in Counter(r["machine"] for r in rows).items())
+        + f". This report was written on: {machine_facts()}.",
     ]
     (results / "active_labelling.md").write_text("\n".join(lines) + "\n")
     plot(cur, results / "active_labelling.png")

@@ -13,20 +13,24 @@ if TYPE_CHECKING:
     from rewardprop.data.transitions import Transitions
 
 
-def machine_facts(threads: int = 1) -> str:
-    """One line: CPU, cores, memory, Python, thread settings."""
-    mem = os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES") / 2**30
-    cpu = platform.processor() or platform.machine()
+def cpu_model() -> str:
+    """The CPU's model name (``/proc/cpuinfo``), or what ``platform`` knows."""
     try:
         with open("/proc/cpuinfo") as fh:
             for line in fh:
                 if line.startswith("model name"):
-                    cpu = line.split(":", 1)[1].strip()
-                    break
+                    return line.split(":", 1)[1].strip()
     except OSError:
         pass
+    return platform.processor() or platform.machine() or "unknown"
+
+
+def machine_facts(threads: int = 1) -> str:
+    """One line: CPU, cores, memory, Python, thread settings."""
+    mem = os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES") / 2**30
     return (
-        f"{cpu}, {os.cpu_count()} cores, {mem:.0f} GiB, Python {platform.python_version()}; "
+        f"{cpu_model()}, {os.cpu_count()} cores, {mem:.0f} GiB, "
+        f"Python {platform.python_version()}; "
         f"torch/BLAS threads {threads}, FAISS on every core"
     )
 

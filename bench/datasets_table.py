@@ -20,6 +20,8 @@ from importlib import metadata
 from pathlib import Path
 from typing import Any
 
+from common import cpu_model
+
 HERE = Path(__file__).resolve().parent
 META_WORLD = (
     "metaworld/hammer-v3",
@@ -35,16 +37,6 @@ DMC = (
     "dmc/cartpole-swingup",
 )
 DEFAULT_EPISODES = {"metaworld": 100, "dmc": 50}
-
-
-def _cpu_model() -> str:
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                return line.split(":", 1)[1].strip()
-    except OSError:
-        pass
-    return platform.processor() or "unknown"
 
 
 def _version(pkg: str) -> str:
@@ -63,7 +55,7 @@ def machine_facts() -> list[str]:
     except OSError:
         pass
     return [
-        f"CPU: {_cpu_model()}, {os.cpu_count()} logical cores visible; {mem}",
+        f"CPU: {cpu_model()}, {os.cpu_count()} logical cores visible; {mem}",
         f"OS: {platform.platform()}",
         f"Python {platform.python_version()}; numpy {_version('numpy')}, mujoco "
         f"{_version('mujoco')}, metaworld {_version('metaworld')}, dm_control "

@@ -16,7 +16,7 @@ sys.path.insert(0, str(BENCH))
 
 import active_labelling  # noqa: E402  (bench/ is not a package)
 import uncertainty  # noqa: E402
-from common import DATA  # noqa: E402
+from common import DATA, cpu_model  # noqa: E402
 from reward_accuracy import TASKS, TRANSITIONS  # noqa: E402
 
 TASK = "metaworld/reach-v3"
@@ -74,6 +74,9 @@ def test_both_studies_end_to_end(tmp_path: Path) -> None:
     first = {r["strategy"]: r["mse"] for r in rows if r["label_fraction"] == "0.03"}
     assert first["random"] == first["graph"]
     assert (tmp_path / "active_labelling.png").stat().st_size > 0
+    # each row says where it was made, and the report counts them per machine
+    assert {r["machine"] for r in rows} == {cpu_model()}
+    assert f"{cpu_model()} (4 rows)" in (tmp_path / "active_labelling.md").read_text()
     assert "4 rows already in, 0 runs to make" in _run("active_labelling.py", *fractions, *common)
 
 
