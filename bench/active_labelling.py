@@ -221,6 +221,7 @@ def plot(cur: dict[str, dict[str, tuple[list[float], list[float]]]], path: Path)
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
+    from rewardprop.active import STRATEGIES
     from rewardprop.plots import save_figure
 
     n = len(cur)
@@ -228,8 +229,12 @@ def plot(cur: dict[str, dict[str, tuple[list[float], list[float]]]], path: Path)
     nrows = math.ceil(n / ncols)
     fig, axes = plt.subplots(nrows, ncols, figsize=(3.4 * ncols, 2.9 * nrows), squeeze=False)
     for ax, (task, by) in zip(axes.ravel(), cur.items(), strict=False):
-        for strategy, (fr, mse) in by.items():
-            ax.plot([100 * f for f in fr], mse, marker="o", ms=3, label=strategy)
+        # one colour per strategy in every panel (a task's rows need not start with the same
+        # strategy, and the legend is drawn on the first panel only)
+        for strategy in sorted(by, key=STRATEGIES.index):
+            fr, mse = by[strategy]
+            colour = f"C{STRATEGIES.index(strategy)}"
+            ax.plot([100 * f for f in fr], mse, marker="o", ms=3, label=strategy, color=colour)
         ax.set_yscale("log")
         ax.set_title(task, fontsize=8)
         ax.set_xlabel("labels (%)", fontsize=7)

@@ -95,3 +95,23 @@ def test_the_reach_table_compares_on_the_seeds_both_finished() -> None:
     # against seed 0's 1.0, not the mean 2.0 that graph's unfinished seed 1 never met
     assert out[0]["graph"] == "5.0% (1)" and out[0]["random"] == "10.0% (2)"
     assert wins == {"graph": 1}
+
+
+def test_a_strategy_has_one_colour_in_every_panel(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    import rewardprop.plots
+
+    figures = []
+    monkeypatch.setattr(rewardprop.plots, "save_figure", lambda fig, path: figures.append(fig))
+    line = ([0.01, 0.1], [1.0, 0.5])
+    # the second task's rows start with another strategy, as cartpole-swingup's do
+    cur = {"a": {"random": line, "graph": line}, "b": {"graph": line, "gsx": line, "random": line}}
+    active_labelling.plot(cur, tmp_path / "x.png")
+    colours: dict[str, set[str]] = {}
+    for ax in figures[0].axes[:2]:
+        for ln in ax.get_lines():
+            colours.setdefault(ln.get_label(), set()).add(str(ln.get_color()))
+    assert set(colours) == {"random", "graph", "gsx"}
+    assert all(len(c) == 1 for c in colours.values())
+    assert len({next(iter(c)) for c in colours.values()}) == 3
