@@ -68,6 +68,7 @@ def work(job: Job) -> list[dict[str, Any]]:
     task, strategy, seed, fractions, transitions, folder = job
     data = study_dataset(task, transitions, folder=Path(folder))
     n_given = data.n_labelled
+    machine = cpu_model()
     targets = [max(1, round(f * n_given)) for f in fractions]
     rows = []
     with warnings.catch_warnings(), limited_threads():
@@ -86,7 +87,7 @@ def work(job: Job) -> list[dict[str, Any]]:
                 "heldout_mse": run.heldout_mse,
                 "fit_seconds": run.seconds,
                 "suggest_seconds": 0.0,
-                "machine": cpu_model(),
+                "machine": machine,
             }
             rows.append(row)
             if i + 1 == len(fractions):
