@@ -18,12 +18,13 @@ from __future__ import annotations
 import argparse
 import time
 import warnings
+from collections import Counter
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from common import add_study_options, markdown_table, study_dataset
+from common import add_study_options, cpu_model, markdown_table, study_dataset
 from reward_accuracy import TASKS, TRANSITIONS
 from runner import CsvTable, run_jobs
 
@@ -54,6 +55,7 @@ COLUMNS = (
     "heldout_mse",
     "fit_seconds",
     "interval_seconds",
+    "machine",
 )
 
 Job = tuple[str, str, float, int, int, str]
@@ -111,6 +113,7 @@ def interval_row(run: ScoredFit, task: str, method: str, ratio: float, seed: int
         "heldout_mse": run.heldout_mse,
         "fit_seconds": run.seconds,
         "interval_seconds": interval_seconds,
+        "machine": cpu_model(),
     }
     for c, other in ivs.items():
         if c != 0.9:
@@ -128,7 +131,7 @@ def report(table: CsvTable, results: Path) -> None:
         return
     for r in rows:
         for c in COLUMNS[2:]:
-            if c != "seed":
+            if c not in ("seed", "machine"):
                 r[c] = float(r[c])
     ratios = sorted({r["label_ratio"] for r in rows})
     summary = []
@@ -165,7 +168,10 @@ def report(table: CsvTable, results: Path) -> None:
         "",
         *markdown_table(summary, list(summary[0])),
         "",
-        f"Machine: {machine_facts()}.",
+        "Machines (the CSV's `machine` column; the seconds and the last digits of the MSE "
+        "depend on it): "
+        + ", ".join(f"{m} ({n} rows)" for m, n in Counter(r["machine"] for r in rows).items())
+        + f". This report was written on: {machine_facts()}.",
     ]
     (results / "uncertainty.md").write_text("\n".join(lines) + "\n")
     plot(rows, results / "uncertainty_reliability.png")

@@ -58,6 +58,8 @@ def test_both_studies_end_to_end(tmp_path: Path) -> None:
     assert float(rows[0]["coverage50"]) <= float(rows[0]["coverage95"])
     assert (tmp_path / "uncertainty_reliability.png").stat().st_size > 0
     assert "Calibration" in (tmp_path / "uncertainty.md").read_text()
+    assert rows[0]["machine"] == cpu_model()
+    assert f"{cpu_model()} (1 rows)" in (tmp_path / "uncertainty.md").read_text()
     assert "1 rows already in, 0 to run" in _run("uncertainty.py", "--ratios", "0.1", *common)
 
     fractions = ["--fractions", "0.03", "0.05", "--strategies", "random", "graph"]
