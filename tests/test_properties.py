@@ -5,7 +5,7 @@ from __future__ import annotations
 import warnings
 
 import numpy as np
-from hypothesis import HealthCheck, given, settings
+from hypothesis import HealthCheck, example, given, settings
 from hypothesis import strategies as st
 
 from rewardprop.data.transitions import Transitions
@@ -60,6 +60,7 @@ def test_maximum_principle(seed: int, n: int, ratio: float) -> None:
 
 @SETTINGS
 @given(seeds, sizes, ratios)
+@example(108, 30, 0.05078125)  # found by a CI run: theta at its bound, cond(L_uu) 2e13
 def test_permutation_equivariance(seed: int, n: int, ratio: float) -> None:
     t = draw(seed, n, ratio)
     perm = np.random.default_rng(seed + 1).permutation(n)
@@ -68,9 +69,19 @@ def test_permutation_equivariance(seed: int, n: int, ratio: float) -> None:
     # the graph and the solve, with the factor weights fixed: equal to rounding
     ma = fit(t, validation_fraction=0.0)
     weights = ma.factor_weights_
-    a = fit(t, validation_fraction=0.0, factor_weights=weights).transduction_
-    b = fit(tp, validation_fraction=0.0, factor_weights=weights).transduction_
-    np.testing.assert_allclose(b, a[perm], atol=1e-9)
+    ma = fit(t, validation_fraction=0.0, factor_weights=weights)
+    mb = fit(tp, validation_fraction=0.0, factor_weights=weights)
+    wa, wb = ma.graph_.toarray(), mb.graph_.toarray()
+    np.testing.assert_allclose(wb, wa[np.ix_(perm, perm)], rtol=1e-12, atol=1e-15)
+    # the same system in another order: the answers agree to the solve's forward error,
+    # cond(L_uu) x eps x |r| (theta at its bound makes weights of 1e-34 beside 1, and
+    # cond 2e13 on 30 nodes: the answers then differ by 6e-5 with residuals of 1e-16)
+    u = ~t.labelled_mask
+    lap = np.diag(wa.sum(axis=1)) - wa
+    cond = np.linalg.cond(lap[np.ix_(u, u)])
+    scale = np.abs(t.rewards[t.labelled_mask]).max()
+    tol = max(1e-9, 10 * cond * np.finfo(float).eps * scale)
+    np.testing.assert_allclose(mb.transduction_, ma.transduction_[perm], rtol=0, atol=tol)
     # (the whole fit is checked on a well-posed dataset in test_propagator: on 30-120 nodes
     # with a handful of labels, L-BFGS summing in another order can stop elsewhere along the
     # loss's flat directions, and the rewards move with it)
