@@ -135,19 +135,27 @@ def main() -> None:
     ap.add_argument("--n", type=int, default=1_000_000)
     ap.add_argument("--space", choices=("standardised", "fitted"), default="standardised")
     ap.add_argument("--backends", nargs="+", choices=("hnsw", "ivf"), default=["hnsw", "ivf"])
+    ap.add_argument(
+        "--hnsw", nargs="+", metavar="M,EFC,EFS", help="HNSW settings (default: the HNSW list)"
+    )
+    ap.add_argument(
+        "--nprobe", nargs="+", type=int, help="IVF nprobe values (default: the IVF list)"
+    )
     ap.add_argument("--report-only", action="store_true")
     args = ap.parse_args()
     tab = table()
     if not args.report_only:
         base = {"task": args.task, "n": args.n, "space": args.space}
+        hnsw = [tuple(map(int, h.split(","))) for h in args.hnsw] if args.hnsw else HNSW
+        ivf = [(0, p) for p in args.nprobe] if args.nprobe else IVF
         todo = []
         if "hnsw" in args.backends:
             todo += [
                 {**base, "backend": "hnsw", "M": m, "efConstruction": c, "efSearch": s}
-                for m, c, s in HNSW
+                for m, c, s in hnsw
             ]
         if "ivf" in args.backends:
-            todo += [{**base, "backend": "ivf", "nlist": nl, "nprobe": p} for nl, p in IVF]
+            todo += [{**base, "backend": "ivf", "nlist": nl, "nprobe": p} for nl, p in ivf]
         done = tab.finished_keys()
         todo = [s for s in todo if key(_blank(s)) not in done]
         print(f"{len(todo)} settings to measure", flush=True)
