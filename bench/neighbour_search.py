@@ -198,8 +198,9 @@ def report(tab: CsvTable) -> None:
         "",
         "Written by `bench/neighbour_search.py` from `neighbour_search.csv`; commands: "
         "`.venv/bin/python bench/neighbour_search.py` (drawer-open, 1M, standardised, "
-        "2026-12-14, commit 0adb105) and `--task dmc/humanoid-run --n 100000 --space fitted` "
-        "(session 10).",
+        "2026-12-14, commit 0adb105); `--task dmc/humanoid-run --n 100000 --space fitted` and "
+        "`--task dmc/humanoid-run --n 100000` / `--n 1000000` with `--space standardised "
+        "--hnsw 32,40,48 --nprobe 32 64` (session 10).",
         "",
         f"k = {K} (32 neighbours plus the node itself), every node a query; recall against "
         "exact search on 1,000 sampled queries. `space`: `standardised` per-column features, "
