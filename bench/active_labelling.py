@@ -20,7 +20,6 @@ import argparse
 import math
 import time
 import warnings
-from collections import Counter
 from pathlib import Path
 from typing import Any
 
@@ -172,7 +171,7 @@ def reach_table(rows: list[dict[str, Any]]) -> tuple[list[dict[str, Any]], dict[
 def report(table: CsvTable, results: Path) -> None:
     """``active_labelling.md`` (per task and strategy: the fewest labels that reach random
     labels' MSE at 10 %) and ``active_labelling.png`` (MSE against labels, a panel per task)."""
-    from common import machine_facts
+    from common import machines_line
 
     rows = _read(table)
     if not rows:
@@ -207,10 +206,7 @@ def report(table: CsvTable, results: Path) -> None:
         "0-2; `--tasks`, `--strategies` and `--seeds` make a part of it, and a rerun adds the "
         "missing jobs).",
         "",
-        "Machines (the CSV's `machine` column; the seconds and the last digits of the MSE "
-        "depend on it): "
-        + ", ".join(f"{m} ({n} rows)" for m, n in Counter(r["machine"] for r in rows).items())
-        + f". This report was written on: {machine_facts()}.",
+        machines_line(rows),
     ]
     (results / "active_labelling.md").write_text("\n".join(lines) + "\n")
     plot(cur, results / "active_labelling.png")

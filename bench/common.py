@@ -5,7 +5,8 @@ from __future__ import annotations
 import argparse
 import os
 import platform
-from collections.abc import Sequence
+from collections import Counter
+from collections.abc import Iterable, Mapping, Sequence
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
@@ -23,6 +24,17 @@ def cpu_model() -> str:
     except OSError:
         pass
     return platform.processor() or platform.machine() or "unknown"
+
+
+def machines_line(rows: Iterable[Mapping[str, Any]]) -> str:
+    """The report line that counts a study's rows per ``machine`` and names this one."""
+    counts = Counter(str(r["machine"]) for r in rows)
+    return (
+        "Machines (the CSV's `machine` column; the seconds and the last digits of the MSE "
+        "depend on it): "
+        + ", ".join(f"{m} ({n} rows)" for m, n in counts.items())
+        + f". This report was written on: {machine_facts()}."
+    )
 
 
 def machine_facts(threads: int = 1) -> str:

@@ -34,8 +34,8 @@ from scale import HERE, TASK, make_pool, scale_input
 RESULTS = Path(__file__).parent / "results"
 WORK = HERE / "data" / "scale_work"
 K = 33
-#: (backend, M, efConstruction, efSearch) for HNSW; (backend, nlist, nprobe) for IVF
-#: (nlist 0: the library's default, 4 sqrt(n))
+#: (M, efConstruction, efSearch) for HNSW; (nlist, nprobe) for IVF
+#: (nlist 0: the library's default, ``neighbours.ivf_nlist``)
 HNSW = ((16, 40, 49), (16, 40, 40), (12, 32, 40), (8, 32, 40), (32, 40, 48), (32, 40, 96))
 IVF = ((0, 8), (0, 16), (0, 32), (0, 64), (0, 128))
 COLUMNS = (
@@ -95,7 +95,10 @@ def features(task: str, n: int, space: str) -> np.ndarray:
 def measure(X: np.ndarray, setting: dict[str, Any], truth: np.ndarray, sample: np.ndarray) -> dict:
     import faiss
 
+    from rewardprop.graph.neighbours import ivf_nlist
+
     n, d = X.shape
+    setting = dict(setting)
     t0 = time.perf_counter()
     if setting["backend"] == "hnsw":
         index = faiss.IndexHNSWFlat(d, setting["M"])
@@ -103,7 +106,7 @@ def measure(X: np.ndarray, setting: dict[str, Any], truth: np.ndarray, sample: n
         index.add(X)
         index.hnsw.efSearch = setting["efSearch"]
     else:
-        nlist = setting["nlist"] or max(1, int(4 * np.sqrt(n)))
+        nlist = setting["nlist"] or ivf_nlist(n)
         setting["nlist"] = nlist
         index = faiss.IndexIVFFlat(faiss.IndexFlatL2(d), d, nlist)
         index.cp.seed = 0
@@ -181,9 +184,11 @@ def main() -> None:
 
 def _blank(row: dict[str, Any]) -> dict[str, Any]:
     """Every column present (a setting's unused parameters as empty cells), as read back."""
+    from rewardprop.graph.neighbours import ivf_nlist
+
     out = {c: row.get(c, "") for c in COLUMNS}
     if out["backend"] == "ivf" and out["nlist"] == 0:
-        out["nlist"] = max(1, int(4 * np.sqrt(int(out["n"]))))
+        out["nlist"] = ivf_nlist(int(out["n"]))
     return {c: ("" if v is None else v) for c, v in out.items()}
 
 

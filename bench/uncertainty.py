@@ -18,7 +18,6 @@ from __future__ import annotations
 import argparse
 import time
 import warnings
-from collections import Counter
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
@@ -124,7 +123,7 @@ def interval_row(run: ScoredFit, task: str, method: str, ratio: float, seed: int
 def report(table: CsvTable, results: Path) -> None:
     """``uncertainty.md`` (per ratio: coverage spread, tasks in the target band, width on the
     hard against the easy third) and ``uncertainty_reliability.png``."""
-    from common import machine_facts
+    from common import machines_line
 
     rows = table.read()
     if not rows:
@@ -168,10 +167,7 @@ def report(table: CsvTable, results: Path) -> None:
         "",
         *markdown_table(summary, list(summary[0])),
         "",
-        "Machines (the CSV's `machine` column; the seconds and the last digits of the MSE "
-        "depend on it): "
-        + ", ".join(f"{m} ({n} rows)" for m, n in Counter(r["machine"] for r in rows).items())
-        + f". This report was written on: {machine_facts()}.",
+        machines_line(rows),
     ]
     (results / "uncertainty.md").write_text("\n".join(lines) + "\n")
     plot(rows, results / "uncertainty_reliability.png")

@@ -67,8 +67,7 @@ def test_permutation_equivariance(seed: int, n: int, ratio: float) -> None:
     z = np.zeros(n, dtype=bool)
     tp = Transitions(t.observations[perm], t.actions[perm], t.rewards[perm], z, z)
     # the graph and the solve, with the factor weights fixed: equal to rounding
-    ma = fit(t, validation_fraction=0.0)
-    weights = ma.factor_weights_
+    weights = fit(t, validation_fraction=0.0).factor_weights_
     ma = fit(t, validation_fraction=0.0, factor_weights=weights)
     mb = fit(tp, validation_fraction=0.0, factor_weights=weights)
     wa, wb = ma.graph_.toarray(), mb.graph_.toarray()

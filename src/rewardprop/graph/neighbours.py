@@ -73,6 +73,11 @@ def _drop_self(
     return np.take_along_axis(idx, order, axis=1), np.take_along_axis(dist, order, axis=1)
 
 
+def ivf_nlist(n: int) -> int:
+    """IVF's number of lists for ``n`` base points: 4 sqrt(n)."""
+    return max(1, int(4 * np.sqrt(n)))
+
+
 def _faiss_search(
     base: np.ndarray, queries: np.ndarray, k: int, backend: str, seed: int
 ) -> tuple[np.ndarray, np.ndarray]:
@@ -95,7 +100,7 @@ def _faiss_index(base: np.ndarray, k: int, backend: str, seed: int) -> Any:
         index.hnsw.efConstruction = 40
         index.hnsw.efSearch = max(48, k + 16)
     else:  # ivf
-        nlist = max(1, int(4 * np.sqrt(n)))
+        nlist = ivf_nlist(n)
         quant = faiss.IndexFlatL2(d)
         index = faiss.IndexIVFFlat(quant, d, nlist)
         index.cp.seed = seed
