@@ -17,6 +17,7 @@ from pathlib import Path
 from typing import Any
 
 from common import study_dataset
+from default_selection import Job, save_candidates
 from reward_accuracy import TASKS, TRANSITIONS
 from runner import CsvTable, run_jobs
 
@@ -35,7 +36,6 @@ COLUMNS = (
     "outer_choices",
 )
 
-Job = tuple[str, str, float, int]
 
 #: variants of the default tried against it (``--methods stack:<variant>``): parameters of
 #: ``StackedRewards`` on top of its defaults
@@ -50,6 +50,9 @@ VARIANTS: dict[str, dict[str, Any]] = {
         "final": "refit",
         "members": ("train", "mlp", "phi_gcn", "mlp-next", "phi_gcn-next"),
     },
+    # the default itself, keeping every candidate's answer and fold predictions in
+    # ``data/candidates/`` (``default_selection.py`` replays choice rules on them)
+    "candidates": {"keep_candidates": True},
 }
 
 
@@ -69,6 +72,8 @@ def work(job: Job) -> dict[str, Any]:
         warnings.simplefilter("ignore")
         run = masked_run(data, base, ratio, seed, params=params)
     model = run.model
+    if getattr(model, "candidates_", None) is not None:
+        save_candidates(job, model, run.truth)
     outer = model.diagnostics_.get("outer_folds", []) if hasattr(model, "diagnostics_") else []
     return {
         "task": task,

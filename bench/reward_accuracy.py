@@ -31,7 +31,8 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from common import DATA, study_dataset
+from common import DATA, cpu_model, study_dataset
+from default_selection import save_candidates
 from runner import CsvTable, run_jobs
 
 if TYPE_CHECKING:
@@ -114,6 +115,7 @@ COLS = (
     "n_labelled",
     "n_unlabelled",
     "seconds",
+    "machine",
 )
 OPTION_COLS = ("option", *COLS)
 DIAG_COLS = (
@@ -211,7 +213,9 @@ DEFAULT_COLS = (
     "true_mse",
     "chosen",
     "outer_choices",
+    "selection",
     "seconds",
+    "machine",
 )
 DEFAULT_TABLE = CsvTable(CSV_DEFAULT, DEFAULT_COLS)
 
@@ -267,6 +271,10 @@ def run_job(job: Job, transitions: int) -> Result:
     # the baselines fit on every label: the study scores the hidden rewards directly
     # the default keeps its own (nested) estimate: it is what the study checks against truth
     own_estimate = method in ("train", DEFAULT)
+    if method == DEFAULT:
+        # every candidate kept (``data/candidates/``): ``default_selection.py`` replays other
+        # choice rules on the same fits; the answer does not change
+        params["keep_candidates"] = True
     result = masked_run(
         _DATASETS[task],
         method,
@@ -283,12 +291,14 @@ def run_job(job: Job, transitions: int) -> Result:
         "n_labelled": result.n_labelled,
         "n_unlabelled": result.n_unlabelled,
         "seconds": round(result.seconds, 3),
+        "machine": cpu_model(),
     }
     diag: dict[str, Any] | None = None
     if job["method"] == "train":
         diag = _diagnostics(job, result)
     elif method == DEFAULT:
         model = result.model
+        save_candidates((task, DEFAULT, float(job["label_ratio"]), seed), model, result.truth)
         outer = getattr(model, "diagnostics_", {}).get("outer_folds", [])
         diag = {
             **{c: job[c] for c in ("task", "method", "label_ratio", "seed")},
@@ -298,7 +308,9 @@ def run_job(job: Job, transitions: int) -> Result:
             "true_mse": result.mse,
             "chosen": getattr(model, "chosen_", ""),
             "outer_choices": " ".join(str(o["chosen"]) for o in outer),
+            "selection": getattr(model, "selection", ""),
             "seconds": round(result.seconds, 3),
+            "machine": cpu_model(),
         }
     _save_predictions(job, result)
     intervals = None
@@ -379,6 +391,37 @@ def run(todo: list[Job], transitions: int, workers: int) -> None:
     run_jobs(todo, work, done, workers, initializer=_init_worker)
 
 
+def drop_stale_default(ratios: Iterable[float]) -> int:
+    """Drop the default's rows at ``ratios`` made with another choice rule than the package's
+    (rows before the ``selection`` column used ``argmin``) from the main, default and interval
+    tables, so the grid makes them again; a rerun of an interrupted study keeps the new ones.
+    Returns how many runs were dropped."""
+    from rewardprop.ensemble import StackedRewards
+
+    rule = StackedRewards().selection
+    wanted = {f"{float(q):g}" for q in ratios}
+
+    def run_key(r: dict[str, Any]) -> tuple[str, str, int]:
+        return (str(r["task"]), f"{float(r['label_ratio']):g}", int(r["seed"]))
+
+    stale = {
+        run_key(r)
+        for r in DEFAULT_TABLE.read()
+        if (r.get("selection") or "argmin") != rule and run_key(r)[1] in wanted
+    }
+    if not stale:
+        return 0
+    DEFAULT_TABLE.rewrite(r for r in DEFAULT_TABLE.read() if run_key(r) not in stale)
+    MAIN_TABLE.rewrite(
+        r for r in MAIN_TABLE.read() if not (r["method"] == DEFAULT and run_key(r) in stale)
+    )
+    intervals = interval_table()
+    intervals.rewrite(
+        r for r in intervals.read() if not (r["method"] == DEFAULT and run_key(r) in stale)
+    )
+    return len(stale)
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__)
     ap.add_argument("--tasks", nargs="+", default=list(TASKS))
@@ -401,6 +444,10 @@ def main() -> None:
     if not args.markdown_only:
         for t in args.tasks:  # generate the datasets once, before the workers fork
             study_dataset(t, args.transitions)
+        if "grid" in args.jobs and DEFAULT in args.methods:
+            dropped = drop_stale_default(args.ratios)
+            if dropped:
+                print(f"{dropped} runs of the default made with another choice rule: redone")
         seen = MAIN_TABLE.finished_keys() | OPTIONS_TABLE.finished_keys()
         todo = []
         for kind in args.jobs:

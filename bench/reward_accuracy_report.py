@@ -15,7 +15,7 @@ from typing import Any
 
 import numpy as np
 
-from common import machine_facts, markdown_table
+from common import machines_line, markdown_table
 from reward_accuracy import (
     BASELINES,
     DEFAULT,
@@ -72,7 +72,7 @@ def summarise(tasks: list[str], args: argparse.Namespace) -> None:
     ob: dict[tuple[str, str], list[float]] = defaultdict(list)
     for r in opt_rows:
         ob[(r["task"], r["option"])].append(r["mse"])
-    lines = _header(args)
+    lines = _header(args, rows + opt_rows)
     lines += _default_section(tasks, by, ratios, DEFAULT_TABLE.read())
     lines += _comparison(tasks, by, var, args)
     lines += _wins(tasks, by, ratios, secs)
@@ -127,11 +127,12 @@ def _reward_variances(tasks: list[str], transitions: int) -> dict[str, float]:
     return var
 
 
-def _header(args: argparse.Namespace) -> list[str]:
+def _header(args: argparse.Namespace, rows: list[dict[str, Any]]) -> list[str]:
     return [
         "# Reward accuracy: TRAIN against the baselines",
         "",
-        f"Machine: {machine_facts(1)}; {args.workers} worker processes.",
+        machines_line(rows),
+        f"torch/BLAS threads 1, {args.workers} worker processes.",
         "",
         "Command: `.venv/bin/python bench/reward_accuracy.py "
         + " ".join(sys.argv[1:]).replace("--markdown-only", "").strip()

@@ -78,8 +78,12 @@ def test_choice_weights_and_estimate_are_reported(fitted: StackedRewards) -> Non
     members = ("train", "mlp", "phi_gcn")
     candidates = {*members, STACK, STACK_GRAPH}
     assert set(fitted.cv_mse_) == candidates
-    assert fitted.chosen_ == min(fitted.cv_mse_, key=fitted.cv_mse_.__getitem__)
-    if fitted.chosen_ in (STACK, STACK_GRAPH):
+    # the default blends the candidates: weights on the simplex, at least one of them used
+    assert fitted.selection == "blend" and fitted.choice_
+    assert all(w > 0 for w in fitted.choice_.values())
+    assert sum(fitted.choice_.values()) == pytest.approx(1.0)
+    assert fitted.chosen_ == ensemble.choice_name(fitted.choice_)
+    if STACK in fitted.choice_ or STACK_GRAPH in fitted.choice_:
         assert set(fitted.weights_) == {*members, "intercept"}
         assert all(fitted.weights_[m] >= 0 for m in members)
     v = fitted.validation_
@@ -210,6 +214,8 @@ def test_seeds_reproduce(data: tuple[Transitions, np.ndarray], fitted: StackedRe
         ({"validation_fraction": 1.0}, "validation_fraction"),
         ({"random_state": -1}, "random_state"),
         ({"n_jobs": 0}, "n_jobs"),
+        ({"selection": "best"}, "selection"),
+        ({"keep_candidates": 1}, "keep_candidates"),
     ],
 )
 def test_bad_params_are_named(params: dict[str, Any], field: str) -> None:
@@ -433,3 +439,66 @@ def test_the_networks_refit_is_a_mean_over_seeds(monkeypatch: pytest.MonkeyPatch
     lab = t.labelled_mask
     np.testing.assert_array_equal(answers[0][lab], answers[1][lab])
     assert not np.array_equal(answers[0][~lab], answers[1][~lab])
+
+
+def test_choice_rules() -> None:
+    rng = np.random.default_rng(0)
+    noise = rng.normal(size=100)
+    # the stack and stack_graph differ from the MLP by noise that 100 labels cannot resolve
+    errors = {
+        "train": 3.0 * noise,
+        "mlp": noise,
+        STACK: noise + 0.05 * rng.normal(size=100),
+        STACK_GRAPH: noise + 0.05 * rng.normal(size=100),
+    }
+    best = min(errors, key=lambda c: float(np.mean(errors[c] ** 2)))
+    assert ensemble.choose(errors, "argmin") == {best: 1.0}
+    # the stack is within one paired standard error of the best: the one-SE rule keeps it
+    assert ensemble.choose(errors, "one_se") == {STACK: 1.0}
+    near = ensemble.choose(errors, "mean_within_se")
+    assert set(near) == {"mlp", STACK, STACK_GRAPH} and sum(near.values()) == pytest.approx(1)
+    assert ensemble.choice_name(near) == "mean(mlp,stack,stack_graph)"
+    # a clear winner is picked alone by every rule
+    errors["mlp"] = 0.5 * noise
+    for rule in ensemble.SELECTIONS:
+        assert ensemble.choose(errors, rule) == {"mlp": 1.0}
+    with pytest.raises(ValueError, match="unknown selection"):
+        ensemble.choose(errors, "median")
+
+
+@pytest.mark.parametrize("selection", ensemble.SELECTIONS)
+def test_every_selection_keeps_the_contract_and_its_candidates(
+    data: tuple[Transitions, np.ndarray], fitted: StackedRewards, selection: str
+) -> None:
+    t, _ = data
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        est = fast(random_state=1, selection=selection, keep_candidates=True).fit(t)
+    lab = t.labelled_mask
+    given = np.asarray(t.rewards)[lab]
+    out = est.transduction_
+    np.testing.assert_array_equal(out[lab], given)
+    assert given.min() <= out.min() and out.max() <= given.max()
+    assert sum(est.choice_.values()) == pytest.approx(1.0)
+    kept = est.candidates_
+    assert kept is not None and set(kept["missing"]) == set(est.cv_mse_)
+    # the answer is the choice's mean of the kept candidates' answers
+    mix = sum(w * kept["missing"][c] for c, w in est.choice_.items())
+    np.testing.assert_allclose(out[~lab], mix, rtol=0, atol=1e-12)
+    # the kept fold predictions are the ones the choice scored
+    rewards = np.asarray(t.rewards)
+    for c, mse in est.cv_mse_.items():
+        sq = [
+            (
+                kept["fold_predictions"][f"{c}|{','.join(str(j) for j in range(3) if j != i)}|{i}"]
+                - rewards[est.folds_[i]]
+            )
+            ** 2
+            for i in range(3)
+        ]
+        assert float(np.mean(np.concatenate(sq))) == pytest.approx(mse, rel=1e-12)
+    if selection == fitted.selection:
+        # keeping the candidates changes nothing in the answer
+        np.testing.assert_array_equal(out, fitted.transduction_)
+        assert est.chosen_ == fitted.chosen_
+    assert np.isfinite(est.validation_["mse"])

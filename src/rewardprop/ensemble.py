@@ -104,6 +104,73 @@ SLOW_FILL = 10_000_000
 NETWORKS = ("mlp", "tgr", "phi_gcn")
 #: the candidates besides the members themselves
 STACK, STACK_GRAPH = "stack", "stack_graph"
+#: candidate name to its weight in the answer (one candidate, or a mean of a few)
+Choice = dict[str, float]
+#: how the answer is made from the candidates' cross-validated errors (:func:`choose`)
+SELECTIONS = ("argmin", "one_se", "mean_within_se", "blend")
+
+
+def choose(errors: dict[str, F64], rule: str = "argmin") -> Choice:
+    """The answer's candidates and weights, from each candidate's cross-validated errors at
+    the same given rewards (in the same order).
+
+    ``argmin``: the candidate with the lowest MSE. ``one_se``: ``stack`` unless the argmin's
+    squared errors are lower than the stack's by more than one paired standard error (the
+    one-standard-error rule, with the stack as the candidate preferred a priori: it uses every
+    member). ``mean_within_se``: the mean of every candidate whose squared errors are within
+    one paired standard error of the argmin's (candidates the labels cannot tell apart are
+    averaged rather than picked by noise). ``blend``: the convex combination of the candidates
+    with the lowest cross-validated MSE (non-negative weights summing to one, least squares on
+    the errors: the super learner's combination, one level up, over candidates that are
+    themselves combinations; weights below 1e-6 are dropped). Ties go to the earlier
+    candidate.
+    """
+    names = list(errors)
+    sq = {c: np.asarray(errors[c], dtype=np.float64) ** 2 for c in names}
+    best = min(names, key=lambda c: float(sq[c].mean()))
+    if rule == "argmin":
+        return {best: 1.0}
+
+    def close(c: str) -> bool:
+        d = sq[c] - sq[best]
+        se = float(d.std(ddof=1) / np.sqrt(d.size)) if d.size > 1 else 0.0
+        return float(d.mean()) <= se
+
+    if rule == "one_se":
+        return {STACK if STACK in sq and close(STACK) else best: 1.0}
+    if rule == "mean_within_se":
+        near = [c for c in names if close(c)]
+        return {c: 1.0 / len(near) for c in near}
+    if rule == "blend":
+        w = simplex_least_squares(np.stack([np.asarray(errors[c], float) for c in names], 1))
+        keep = w > 1e-6
+        w = w[keep] / w[keep].sum()
+        return {c: float(x) for c, x in zip(np.array(names)[keep], w, strict=True)}
+    raise ValueError(f"unknown selection {rule!r}: use one of {', '.join(SELECTIONS)}")
+
+
+def simplex_least_squares(E: F64) -> F64:
+    """argmin |E w|^2 over w >= 0 with sum(w) = 1, for the few columns of ``E``: the
+    constraint as one heavily weighted extra row of a non-negative least-squares problem
+    (``scipy.optimize.nnls``), then renormalised."""
+    scale = float(np.abs(E).max()) or 1.0
+    big = 1e4 * scale * np.sqrt(E.shape[0])
+    A = np.vstack([E, np.full((1, E.shape[1]), big)])
+    b = np.r_[np.zeros(E.shape[0]), big]
+    w, _ = nnls(A, b)
+    if w.sum() <= 0:  # only when every column is zero: any weights do
+        return np.full(E.shape[1], 1.0 / E.shape[1])
+    out: F64 = w / w.sum()
+    return out
+
+
+def choice_name(choice: Choice) -> str:
+    """``"stack"`` for one candidate, ``"mean(stack,mlp)"`` for an equal mean, else weights."""
+    if len(choice) == 1:
+        return next(iter(choice))
+    if len(set(choice.values())) == 1:
+        return f"mean({','.join(choice)})"
+    return "+".join(f"{w:.3g}*{c}" for c, w in choice.items())
 
 
 #: a member name may end in one of these: with (``+next``) or without (``-next``) the next
@@ -212,6 +279,13 @@ class StackedRewards(Estimator):
         Any value above 0 reports the nested K-fold estimate over every given reward (every
         label is held out once; the folds are the stack's own, so the value itself does not
         change them); 0 skips it. Passed to the first member when it runs alone.
+    selection : {"argmin", "one_se", "mean_within_se", "blend"}, default "blend"
+        How the answer is made from the candidates' cross-validated errors (:func:`choose`);
+        the nested estimate replays the same rule on the outer folds.
+    keep_candidates : bool, default False
+        Keep every candidate's answer and cross-validated predictions in ``candidates_``
+        (the selection studies replay choice rules from them); costs the re-solves and
+        refits the chosen candidate may not need.
     n_jobs : int, default -1
         Threads for the members' fits, one lane per member (-1: one per usable core). Their
         numeric work (FAISS, sparse solves, torch kernels) releases the GIL, so on 2 cores
@@ -228,7 +302,9 @@ class StackedRewards(Estimator):
         (at most half of it removed; see ``_nested_estimate``)
     heldout_ : the nested estimate's predictions of the given rewards (``HeldOutPredictions``;
         their error is ``validation_["mse_folds"]``)
-    chosen_ : the candidate used: a member name, ``"stack"`` or ``"stack_graph"``
+    chosen_ : the candidate used: a member name, ``"stack"`` or ``"stack_graph"``, or a mean of
+        several (``choice_name``)
+    choice_ : candidate name to its weight in the answer
     weights_ : member name to stacking weight, and ``"intercept"`` (for a stack)
     cv_mse_ : candidate to its K-fold cross-validated error on the given rewards
     folds_ : list of K arrays of the given rewards' indices, one per fold
@@ -237,6 +313,10 @@ class StackedRewards(Estimator):
     member_labels_seen_ : per member, per fold, the indices of the rewards its fit was given
     alone_ : the first member's estimator, fitted, when the stack was not run (``degraded``),
         else None: its feature space and graph are the answer's (``suggest``, the intervals)
+    candidates_ : with ``keep_candidates``: ``missing`` (candidate to its answer at the missing
+        rewards, clipped as the answer is), ``fold_predictions`` (``"cand|i,j|k"`` to the
+        candidate fitted on folds i, j predicting fold k's given rewards, every combination
+        the choice and the nested estimate scored) and ``folds``; else None
     diagnostics_ : seconds per stage, fits and solves counted, each outer fold's choice, the
         members' warnings, and ``degraded`` when the stack was not run
     """
@@ -255,6 +335,8 @@ class StackedRewards(Estimator):
         ],
         "next_observations": [NONE, BOOL],
         "validation_fraction": FRACTION,
+        "selection": [Options(SELECTIONS)],
+        "keep_candidates": [BOOL],
         "n_jobs": [Check(_check_n_jobs, "-1 or a positive int")],
         "random_state": SEED,
     }
@@ -271,6 +353,8 @@ class StackedRewards(Estimator):
         member_params: dict[str, dict[str, Any]] | None = None,
         next_observations: bool | None = None,
         validation_fraction: float = 0.2,
+        selection: str = "blend",
+        keep_candidates: bool = False,
         n_jobs: int = -1,
         random_state: int | None = 0,
     ) -> None:
@@ -284,6 +368,8 @@ class StackedRewards(Estimator):
         self.member_params = member_params
         self.next_observations = next_observations
         self.validation_fraction = validation_fraction
+        self.selection = selection
+        self.keep_candidates = keep_candidates
         self.n_jobs = n_jobs
         self.random_state = random_state
 
@@ -341,7 +427,9 @@ class StackedRewards(Estimator):
         }
         self.heldout_ = HeldOutPredictions.empty()
         self.alone_: Any = None
+        self.candidates_: dict[str, Any] | None = None
         self.chosen_ = "trivial"
+        self.choice_: Choice = {}
         self.weights_: dict[str, float] = {}
         self.cv_mse_: dict[str, float] = {}
         self.folds_: list[IntArray] = []
@@ -486,12 +574,14 @@ class StackedRewards(Estimator):
                 )
             all_folds = list(range(K))
             self.cv_mse_ = {c: combiner.cv_mse(c, all_folds) for c in candidates}
-            chosen = min(candidates, key=lambda c: self.cv_mse_[c])
+            choice = combiner.choose(candidates, all_folds, self.selection)
+            chosen = choice_name(choice)
             self.chosen_ = chosen
+            self.choice_ = choice
 
             lo, hi = float(rewards[lab].min()), float(rewards[lab].max())
             outer: list[
-                tuple[int, list[int], str]
+                tuple[int, list[int], Choice]
             ] = []  # (fold, the folds it was fitted on, choice)
             preds: list[F64] = []
             if self.validation_fraction > 0:
@@ -499,17 +589,14 @@ class StackedRewards(Estimator):
                 for o in all_folds:
                     inner = [i for i in all_folds if i != o]
                     scores = {c: combiner.cv_mse(c, inner) for c in candidates}
-                    c_o = min(candidates, key=lambda c: scores[c])
+                    c_o = combiner.choose(candidates, inner, self.selection)
                     # clipped to the range of the rewards it was fitted from, as the answer is
-                    r_in = rewards[combiner.rows(inner)]
-                    preds.append(
-                        np.clip(combiner.predict_fold(c_o, inner, o), r_in.min(), r_in.max())
-                    )
+                    preds.append(combiner.predict_fold_choice(c_o, inner, o))
                     outer.append((o, inner, c_o))
                     choices.append(
                         {
                             "fold": o,
-                            "chosen": c_o,
+                            "chosen": choice_name(c_o),
                             "inner_mse": scores,
                             "weighted_on": np.concatenate([folds[i] for i in inner]),
                         }
@@ -530,25 +617,37 @@ class StackedRewards(Estimator):
                     )
                 return resolved[m, k]
 
-            if has_graph and self._uses(chosen, members, combiner, str(graph_member)):
+            keep_all = bool(self.keep_candidates)
+            if has_graph and (keep_all or self._uses(choice, members, combiner, str(graph_member))):
                 m_t = members.index(str(graph_member))
                 bag[m_t, miss] = np.mean([train_missing(m_t, k) for k in all_folds], axis=0)
             for m, name, full, fit_s in _refit_means(refit_todo, n_seeds, refit_fits(), miss):
-                if self._uses(chosen, members, combiner, name):
+                if keep_all or self._uses(choice, members, combiner, name):
                     bag[m, miss] = full if self.final == "refit" else 0.5 * (bag[m, miss] + full)
                 seconds[f"refit {name}"] = fit_s
         # after the pool: while it ran, its threads held the warning hooks
         self._rewarn(caught)
         out = rewards.copy()
-        out[miss] = np.clip(combiner.predict_missing(chosen, bag), lo, hi)
+        out[miss] = combiner.predict_missing_choice(choice, bag, lo, hi)
         out[lab] = rewards[lab]
         self.transduction_ = out
+        if keep_all:
+            self.candidates_ = {
+                "folds": folds,
+                "missing": {
+                    c: combiner.predict_missing_choice({c: 1.0}, bag, lo, hi) for c in candidates
+                },
+                "fold_predictions": {
+                    f"{c}|{','.join(map(str, ids))}|{test}": pred
+                    for (c, ids, test), pred in combiner.fold_predictions().items()
+                },
+            }
 
         if outer:
             self._nested_estimate(
                 combiner, outer, preds, out[miss], fold_miss, is_train, train_missing
             )
-        if chosen in (STACK, STACK_GRAPH):
+        if STACK in choice or STACK_GRAPH in choice:
             w, b = combiner.weights(list(all_folds))
             self.weights_ = {**dict(zip(members, map(float, w), strict=True)), "intercept": b}
         seconds["combine"] = time.perf_counter() - t0
@@ -581,7 +680,7 @@ class StackedRewards(Estimator):
     def _nested_estimate(
         self,
         combiner: _Combiner,
-        outer: list[tuple[int, list[int], str]],
+        outer: list[tuple[int, list[int], Choice]],
         preds: list[F64],
         answer: F64,
         fold_miss: F64,
@@ -609,9 +708,16 @@ class StackedRewards(Estimator):
         raw = float(np.mean(sq))
         spreads = []
         for (o, inner, c_o), p_o in zip(outer, preds, strict=True):
-            g_o = combiner.predict_missing_fold(c_o, inner, o, fold_miss, is_train, train_missing)
             r_in = combiner.rewards[combiner.rows(inner)]
-            g_o = np.clip(g_o, r_in.min(), r_in.max())
+            g_o = sum(
+                w
+                * np.clip(
+                    combiner.predict_missing_fold(c, inner, o, fold_miss, is_train, train_missing),
+                    r_in.min(),
+                    r_in.max(),
+                )
+                for c, w in c_o.items()
+            )
             spreads.append((float(np.mean((g_o - answer) ** 2)) if answer.size else 0.0, p_o.size))
         spread = sum(s * n for s, n in spreads) / max(sum(n for _, n in spreads), 1)
         index = np.concatenate([combiner.folds[o] for o, _, _ in outer])
@@ -626,10 +732,10 @@ class StackedRewards(Estimator):
         }
 
     @staticmethod
-    def _uses(chosen: str, members: tuple[str, ...], combiner: _Combiner, name: str) -> bool:
-        if chosen == name:
+    def _uses(choice: Choice, members: tuple[str, ...], combiner: _Combiner, name: str) -> bool:
+        if name in choice:
             return True
-        if chosen in (STACK, STACK_GRAPH):
+        if STACK in choice or STACK_GRAPH in choice:
             w, _ = combiner.weights(list(range(len(combiner.folds))))
             return bool(w[members.index(name)] > 0)
         return False
@@ -918,6 +1024,43 @@ class _Combiner:
                 out = out + field[target]
         self._cache[key] = out
         return out
+
+    def fold_predictions(self) -> dict[tuple[str, tuple[int, ...], int], F64]:
+        """Every ``predict_fold`` made so far, by (candidate, fitted folds, predicted fold)."""
+        return dict(self._cache)
+
+    def cv_errors(self, cand: str, fold_ids: Sequence[int]) -> F64:
+        """Cross-validated errors at the given rewards of the folds ``fold_ids`` (each fold
+        predicted from the others), in fold order."""
+        return np.concatenate(
+            [
+                self.predict_fold(cand, [j for j in fold_ids if j != i], i)
+                - self.rewards[self.folds[i]]
+                for i in fold_ids
+            ]
+        )
+
+    def choose(self, candidates: Sequence[str], fold_ids: Sequence[int], rule: str) -> Choice:
+        """The answer's candidates and weights by cross-validation among ``fold_ids``."""
+        return choose({c: self.cv_errors(c, fold_ids) for c in candidates}, rule)
+
+    def predict_fold_choice(self, choice: Choice, train_ids: Sequence[int], test: int) -> F64:
+        """The choice fitted on ``train_ids`` at fold ``test``, each candidate clipped to the
+        range of those folds' rewards (as the answer is to the range of every given one)."""
+        r_in = self.rewards[self.rows(train_ids)]
+        lo, hi = float(r_in.min()), float(r_in.max())
+        return np.asarray(
+            sum(
+                w * np.clip(self.predict_fold(c, train_ids, test), lo, hi)
+                for c, w in choice.items()
+            )
+        )
+
+    def predict_missing_choice(self, choice: Choice, bag: F64, lo: float, hi: float) -> F64:
+        """The choice at the missing rewards, each candidate clipped to ``[lo, hi]``."""
+        return np.asarray(
+            sum(w * np.clip(self.predict_missing(c, bag), lo, hi) for c, w in choice.items())
+        )
 
     def cv_mse(self, cand: str, fold_ids: Sequence[int]) -> float:
         """Cross-validated error among the folds ``fold_ids`` (each predicted from the others)."""

@@ -1,0 +1,296 @@
+"""How the default picks among its candidates: choice rules replayed on kept runs.
+
+``default_accuracy.py --methods stack:candidates`` keeps, for each run, every candidate's
+answer at the missing rewards and every cross-validated prediction the choice and its nested
+estimate scored (``data/candidates/``). A choice rule needs nothing more: it looks at the
+candidates' cross-validated predictions of the given rewards among some folds and returns
+weights over the candidates. This script replays rules on those runs and scores each against
+the hidden rewards and against the best baseline of ``reward_accuracy.csv`` (mean over the
+masks of each task), without fitting anything. Every rule here uses the given rewards only:
+the hidden ones score it.
+
+    .venv/bin/python bench/default_selection.py        # writes results/default_selection.md
+"""
+
+from __future__ import annotations
+
+import argparse
+import statistics
+from collections import defaultdict
+from collections.abc import Callable, Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from common import DATA, machine_facts, markdown_table
+from rewardprop.ensemble import SELECTIONS, choose
+from runner import CsvTable
+
+RESULTS = Path(__file__).parent / "results"
+REPORT = RESULTS / "default_selection.md"
+#: each kept run's candidates (not committed: about 1 MB a run)
+CANDIDATES = DATA / "candidates"
+#: one kept run: (task, method, label ratio, seed)
+Job = tuple[str, str, float, int]
+
+
+def candidates_path(task: str, ratio: float, seed: int) -> Path:
+    return CANDIDATES / f"{task.replace('/', '_')}_{ratio:g}_{seed}.npz"
+
+
+def save_candidates(
+    job: Job, model: Any, truth: dict[str, Any] | None, path: Path | None = None
+) -> Path:
+    """One run's candidates with the truth they are scored on, written atomically (to
+    ``candidates_path`` unless ``path`` is given)."""
+    import numpy as np
+
+    assert truth is not None
+    task, _, ratio, seed = job
+    lab = np.asarray(model.labelled_)
+    rewards = np.asarray(truth["rewards"], dtype=np.float64)
+    cands = model.candidates_
+    arrays = {
+        "given_index": np.flatnonzero(lab),
+        "given": rewards[lab],
+        "true_missing": rewards[~lab],
+        **{f"fold_{k}": np.asarray(f) for k, f in enumerate(cands["folds"])},
+        **{f"missing|{c}": v for c, v in cands["missing"].items()},
+        **{f"cv|{key}": v for key, v in cands["fold_predictions"].items()},
+    }
+    path = path or candidates_path(task, ratio, seed)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(path.stem + ".tmp.npz")
+    np.savez(tmp, **arrays)
+    tmp.replace(path)
+    return path
+
+
+class Run:
+    """One kept run: its folds, the given and hidden rewards, the candidates' predictions."""
+
+    def __init__(self, path: Path) -> None:
+        z = np.load(path)
+        self.given_index = z["given_index"]
+        self.given = z["given"]
+        self.true_missing = z["true_missing"]
+        k = 0
+        self.folds: list[np.ndarray] = []
+        while f"fold_{k}" in z.files:
+            self.folds.append(z[f"fold_{k}"])
+            k += 1
+        self.missing = {
+            key.split("|", 1)[1]: z[key] for key in z.files if key.startswith("missing|")
+        }
+        self.cv = {key[3:]: z[key] for key in z.files if key.startswith("cv|")}
+        self.candidates = list(self.missing)
+        self.lo, self.hi = float(self.given.min()), float(self.given.max())
+
+    def y(self, fold: int) -> np.ndarray:
+        pos = np.searchsorted(self.given_index, self.folds[fold])
+        out: np.ndarray = self.given[pos]
+        return out
+
+    def pred(self, cand: str, fitted: Sequence[int], test: int) -> np.ndarray:
+        return self.cv[f"{cand}|{','.join(map(str, sorted(fitted)))}|{test}"]
+
+    def errors(self, cand: str, pool: Sequence[int]) -> np.ndarray:
+        """Per-label cross-validated errors among the folds ``pool``."""
+        return np.concatenate(
+            [self.pred(cand, [j for j in pool if j != i], i) - self.y(i) for i in pool]
+        )
+
+
+Weights = dict[str, float]
+Rule = Callable[[Run, list[int]], Weights]
+
+
+def _errors(run: Run, pool: list[int]) -> dict[str, np.ndarray]:
+    return {c: run.errors(c, pool) for c in run.candidates}
+
+
+def package_rule(name: str) -> Rule:
+    """A rule of the package (``rewardprop.ensemble.choose``), on the kept predictions."""
+    return lambda run, pool: choose(_errors(run, pool), name)
+
+
+def _sq(run: Run, pool: list[int]) -> dict[str, np.ndarray]:
+    return {c: e**2 for c, e in _errors(run, pool).items()}
+
+
+def _within_se(run: Run, pool: list[int]) -> list[str]:
+    """The candidates ``mean_within_se`` would average."""
+    return list(choose(_errors(run, pool), "mean_within_se"))
+
+
+def mean_top2(run: Run, pool: list[int]) -> Weights:
+    """The mean of the two candidates with the lowest cross-validated error."""
+    sq = _sq(run, pool)
+    top = sorted(run.candidates, key=lambda c: float(sq[c].mean()))[:2]
+    return {c: 0.5 for c in top}
+
+
+def inverse_mse(run: Run, pool: list[int]) -> Weights:
+    """Weights proportional to 1 / cross-validated MSE^2 over the candidates within one paired
+    standard error (a soft argmin)."""
+    sq = _sq(run, pool)
+    raw = {c: 1.0 / float(sq[c].mean()) ** 2 for c in _within_se(run, pool)}
+    total = sum(raw.values())
+    return {c: v / total for c, v in raw.items()}
+
+
+def stack_pair(run: Run, pool: list[int]) -> Weights:
+    """Always the mean of the stack and the stack with its graph residuals."""
+    return {"stack": 0.5, "stack_graph": 0.5} if "stack_graph" in run.candidates else {"stack": 1}
+
+
+RULES: dict[str, Rule] = {
+    **{name: package_rule(name) for name in SELECTIONS},
+    "stack_pair": stack_pair,
+    "mean_top2": mean_top2,
+    "inverse_mse_within_se": inverse_mse,
+}
+
+
+def answer(run: Run, w: Weights) -> np.ndarray:
+    out = sum(v * run.missing[c] for c, v in w.items())
+    return np.clip(np.asarray(out), run.lo, run.hi)
+
+
+def nested_raw(run: Run, rule: Rule) -> float:
+    """The rule's nested error: for each outer fold, chosen among the others, scored on it."""
+    K = len(run.folds)
+    sq = []
+    for o in range(K):
+        inner = [i for i in range(K) if i != o]
+        w = rule(run, inner)
+        y_in = np.concatenate([run.y(i) for i in inner])
+        # each candidate clipped to the range of the rewards it was fitted on, as the package does
+        p = sum(v * np.clip(run.pred(c, inner, o), y_in.min(), y_in.max()) for c, v in w.items())
+        sq.append((np.asarray(p) - run.y(o)) ** 2)
+    return float(np.mean(np.concatenate(sq)))
+
+
+def best_baselines() -> dict[tuple[str, float], float]:
+    """Per task and ratio, the lowest mean MSE over the masks of every method but the
+    default (TRAIN, the baselines with and without the next state)."""
+    from reward_accuracy import CSV_MAIN, DEFAULT
+
+    rows = CsvTable(CSV_MAIN, ()).read()
+    by: dict[tuple[str, float, str], list[float]] = defaultdict(list)
+    for r in rows:
+        if r["norm"] in ("2.0", "2") and r["factorization"] == "method1" and not r.get("option"):
+            by[(r["task"], float(r["label_ratio"]), r["method"])].append(float(r["mse"]))
+    best: dict[tuple[str, float], float] = {}
+    for (task, ratio, method), v in by.items():
+        if method != DEFAULT and len(v) == 3:
+            m = float(np.mean(v))
+            best[(task, ratio)] = min(best.get((task, ratio), np.inf), m)
+    return best
+
+
+def replay() -> dict[str, Any]:
+    from reward_accuracy import TASKS
+
+    runs: dict[tuple[str, float], list[Run]] = defaultdict(list)
+    for task in TASKS:
+        for path in sorted(CANDIDATES.glob(f"{task.replace('/', '_')}_*.npz")):
+            if path.name.endswith(".tmp.npz"):
+                continue
+            ratio = float(path.stem.rsplit("_", 2)[1])
+            runs[(task, ratio)].append(Run(path))
+    out: dict[str, Any] = {"runs": runs, "scores": {}}
+    for name, rule in RULES.items():
+        per: dict[tuple[str, float], dict[str, list[float]]] = {}
+        for key, rs in runs.items():
+            K = len(rs[0].folds)
+            true, nested = [], []
+            for run in rs:
+                w = rule(run, list(range(K)))
+                true.append(float(np.mean((answer(run, w) - run.true_missing) ** 2)))
+                nested.append(nested_raw(run, rule))
+            per[key] = {"true": true, "nested": nested}
+        out["scores"][name] = per
+    return out
+
+
+def summary_table(result: dict[str, Any], best: dict[tuple[str, float], float]) -> list[str]:
+    ratios = sorted({r for _, r in result["runs"]})
+    head = ["rule", *[f"{r:.0%}: lowest, median / best" for r in ratios]]
+    rows = []
+    for name in RULES:
+        per = result["scores"][name]
+        row: dict[str, Any] = {"rule": name}
+        for ratio, col in zip(ratios, head[1:], strict=True):
+            keys = [k for k in per if k[1] == ratio and len(per[k]["true"]) == 3 and k in best]
+            rel = [float(np.mean(per[k]["true"])) / best[k] for k in keys]
+            wins = sum(x < 1.0 for x in rel)
+            row[col] = f"{wins} of {len(rel)}, {statistics.median(rel):.3f}" if rel else ""
+        rows.append(row)
+    return markdown_table(rows, head)
+
+
+def against_argmin(result: dict[str, Any]) -> list[str]:
+    """Per rule and ratio, over every kept run: the geometric mean of its MSE over argmin's,
+    and on how many runs it is lower / higher by more than 1 %; the nested error over the
+    true one (median)."""
+    ratios = sorted({r for _, r in result["runs"]})
+    base = result["scores"]["argmin"]
+    rows = []
+    for name in RULES:
+        per = result["scores"][name]
+        row: dict[str, Any] = {"rule": name}
+        for ratio in ratios:
+            rel, honesty = [], []
+            for key in per:
+                if key[1] != ratio:
+                    continue
+                rel += [a / b for a, b in zip(per[key]["true"], base[key]["true"], strict=True)]
+                honesty += [
+                    n / t for n, t in zip(per[key]["nested"], per[key]["true"], strict=True)
+                ]
+            if rel:
+                gm = float(np.exp(np.mean(np.log(rel))))
+                better = sum(x < 0.99 for x in rel)
+                worse = sum(x > 1.01 for x in rel)
+                row[f"{ratio:.0%}"] = (
+                    f"{gm:.3f} ({better} lower, {worse} higher of {len(rel)}); "
+                    f"nested / true {statistics.median(honesty):.2f}"
+                )
+        rows.append(row)
+    return markdown_table(rows, ["rule", *[f"{r:.0%}" for r in ratios]])
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.parse_args()
+    best = best_baselines()
+    result = replay()
+    n = sum(len(v) for v in result["runs"].values())
+    lines = [
+        "# The default's choice rule, replayed on kept runs",
+        "",
+        f"Machine: {machine_facts()}.",
+        "",
+        "Command: `.venv/bin/python bench/default_accuracy.py --methods stack:candidates "
+        "--ratios 0.1 0.01 0.05 --workers 2`, then `.venv/bin/python bench/default_selection.py`.",
+        "",
+        f"{n} kept runs. Per rule and label ratio: on how many tasks the rule's mean MSE over "
+        "the masks is below the best other method's in `reward_accuracy.csv`, and its median "
+        "ratio to it.",
+        "",
+        *summary_table(result, best),
+        "",
+        "Against the argmin, run by run: the geometric mean of the rule's MSE over the "
+        "argmin's, the runs on which it is more than 1 % lower or higher, and its raw nested "
+        "error (before the refit correction) over the true MSE, median.",
+        "",
+        *against_argmin(result),
+    ]
+    REPORT.write_text("\n".join(lines) + "\n")
+    print("\n".join(lines))
+
+
+if __name__ == "__main__":
+    main()
