@@ -262,6 +262,29 @@ def against_argmin(result: dict[str, Any]) -> list[str]:
     return markdown_table(rows, ["rule", *[f"{r:.0%}" for r in ratios]])
 
 
+def per_task(result: dict[str, Any], best: dict[tuple[str, float], float]) -> list[str]:
+    """Per task and ratio: the argmin's and the package default's mean MSE over the best
+    other method's."""
+    from rewardprop.ensemble import StackedRewards
+
+    rule = StackedRewards().selection
+    ratios = sorted({r for _, r in result["runs"]})
+    rows = []
+    for task in sorted({t for t, _ in result["runs"]}):
+        row: dict[str, Any] = {"task": task}
+        for ratio in ratios:
+            key = (task, ratio)
+            if key not in best or len(result["runs"].get(key, [])) != 3:
+                continue
+            cells = [
+                f"{float(np.mean(result['scores'][name][key]['true'])) / best[key]:.2f}"
+                for name in ("argmin", rule)
+            ]
+            row[f"{ratio:.0%}"] = " / ".join(cells)
+        rows.append(row)
+    return markdown_table(rows, ["task", *[f"{r:.0%}" for r in ratios]])
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.parse_args()
@@ -287,6 +310,11 @@ def main() -> None:
         "error (before the refit correction) over the true MSE, median.",
         "",
         *against_argmin(result),
+        "",
+        "Per task: the argmin's / the default's mean MSE over the best other method's (below "
+        "1: the lowest of all).",
+        "",
+        *per_task(result, best),
     ]
     REPORT.write_text("\n".join(lines) + "\n")
     print("\n".join(lines))

@@ -207,15 +207,10 @@ def _default_section(
     ho = [(a, b) for a, b in ho if np.isfinite(a) and b > 0]
     if ho:
         r = np.array([a / b for a, b in ho])
-        chosen: dict[str, int] = defaultdict(int)
-        for d in held:
-            chosen[str(d["chosen"])] += 1
         lines += [
             f"Its nested held-out estimate / true MSE over {len(ho)} runs: median "
             f"{np.median(r):.2f}, 10-90 % range {np.quantile(r, 0.1):.2f}-"
-            f"{np.quantile(r, 0.9):.2f} (goal: median within 0.7-1.4). What it chose: "
-            + ", ".join(f"{c} {k}" for c, k in sorted(chosen.items(), key=lambda x: -x[1]))
-            + ".",
+            f"{np.quantile(r, 0.9):.2f} (goal: median within 0.7-1.4). " + _what_it_chose(held),
             "",
         ]
         raw = [
@@ -240,6 +235,27 @@ def _default_section(
                 "",
             ]
     return lines
+
+
+def _what_it_chose(held: list[dict[str, Any]]) -> str:
+    """Per choice rule: how often each candidate was in the answer, and its mean weight."""
+    from rewardprop.ensemble import parse_choice_name
+
+    by_rule: dict[str, list[dict[str, float]]] = defaultdict(list)
+    for d in held:
+        by_rule[str(d.get("selection") or "argmin")].append(parse_choice_name(str(d["chosen"])))
+    parts = []
+    for rule, choices in sorted(by_rule.items()):
+        used: dict[str, list[float]] = defaultdict(list)
+        for ch in choices:
+            for c, w in ch.items():
+                used[c].append(w)
+        cells = ", ".join(
+            f"{c} {len(w)} (mean weight {np.mean(w):.2f})"
+            for c, w in sorted(used.items(), key=lambda x: -len(x[1]))
+        )
+        parts.append(f"with `selection={rule}` ({len(choices)} runs) the answer used {cells}")
+    return "What it used: " + "; ".join(parts) + "."
 
 
 def _comparison(

@@ -458,6 +458,11 @@ def test_choice_rules() -> None:
     near = ensemble.choose(errors, "mean_within_se")
     assert set(near) == {"mlp", STACK, STACK_GRAPH} and sum(near.values()) == pytest.approx(1)
     assert ensemble.choice_name(near) == "mean(mlp,stack,stack_graph)"
+    assert ensemble.parse_choice_name(ensemble.choice_name(near)) == pytest.approx(near)
+    mix = {"train": 0.25, STACK: 0.75}
+    assert ensemble.choice_name(mix) == "0.25*train+0.75*stack"
+    assert ensemble.parse_choice_name("0.25*train+0.75*stack") == mix
+    assert ensemble.parse_choice_name("mlp") == {"mlp": 1.0}
     # a clear winner is picked alone by every rule
     errors["mlp"] = 0.5 * noise
     for rule in ensemble.SELECTIONS:

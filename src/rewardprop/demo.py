@@ -131,7 +131,7 @@ def run_demo(
     console.print(
         f"The default's own (nested) estimate from {v['n']} held-out labels: MSE "
         f"{v['mse']:.4f}, Pearson r {v['pearson']:.4f} (reward variance "
-        f"{next(iter(scores.values()))['true_variance']:.4f}); it chose "
+        f"{next(iter(scores.values()))['true_variance']:.4f}); its answer: "
         f"{getattr(default, 'chosen_', DEFAULT_METHOD)}"
     )
     console.print(f"plot: {plot}; files in {out}/")

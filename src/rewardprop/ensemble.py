@@ -12,16 +12,21 @@ reward gets an out-of-fold (OOF) prediction from every member. Candidates for th
   (the harmonic solution of the residuals, added to the stack).
 
 Each candidate is scored by K-fold cross-validation over the OOF predictions (its weights
-fitted on K-1 folds, scored on the remaining one; the graph of the fold's own TRAIN fit),
-and the lowest error wins. The unlabelled rewards come from each member fitted once more on
-every given reward (the super learner's refit, for a network the mean of ``refit_seeds``
-seeded fits; the first TRAIN member instead re-solves each fold's graph with every given
-reward, and averages), combined as the chosen candidate says,
-then clipped to the range of the given rewards. A member ``train/stop`` (not in the default)
+fitted on K-1 folds, scored on the remaining one; the graph of the fold's own TRAIN fit).
+The answer is the ``blend`` of the candidates (``selection``; :func:`choose`): non-negative
+weights summing to one, fitted by least squares on the candidates' cross-validated errors,
+so candidates the labels cannot tell apart are mixed instead of one being picked by the
+noise of three folds (replayed on the study's runs, ``bench/results/default_selection.md``:
+0.96x the MSE of picking the lowest-error candidate at 10 % labels, geometric mean over 45
+runs; ``selection="argmin"`` is that older rule). The unlabelled rewards come from each
+member fitted once more on every given reward (the super learner's refit, for a network the
+mean of ``refit_seeds`` seeded fits; the first TRAIN member instead re-solves each fold's
+graph with every given reward, and averages), combined as the blend says, each candidate
+clipped to the range of the given rewards. A member ``train/stop`` (not in the default)
 is TRAIN with its fit early-stopped on a hold-out of the labels it is given, as TRAIN alone
 is; the default's ``train`` fits on every label it is given.
 
-The held-out estimate is nested: for each outer fold o the choice and the weights are made
+The held-out estimate is nested: for each outer fold o the blend and the weights are made
 from the other folds alone (by the same cross-validation among them) and scored on fold o,
 whose predictions come from member fits that never saw fold o's rewards. ``validation_``
 pools those scores over every given reward.
@@ -147,6 +152,18 @@ def choose(errors: dict[str, F64], rule: str = "argmin") -> Choice:
         w = w[keep] / w[keep].sum()
         return {c: float(x) for c, x in zip(np.array(names)[keep], w, strict=True)}
     raise ValueError(f"unknown selection {rule!r}: use one of {', '.join(SELECTIONS)}")
+
+
+def parse_choice_name(name: str) -> Choice:
+    """The weights a :func:`choice_name` stands for (weights as printed, 3 digits)."""
+    if name.startswith("mean(") and name.endswith(")"):
+        parts = name[5:-1].split(",")
+        return {c: 1.0 / len(parts) for c in parts}
+    out: Choice = {}
+    for part in name.split("+"):
+        w, star, c = part.partition("*")
+        out.update({c: float(w)} if star else {part: 1.0})
+    return out
 
 
 def simplex_least_squares(E: F64) -> F64:
