@@ -19,8 +19,9 @@ import warnings
 from pathlib import Path
 from typing import Any
 
-from common import machine_facts, markdown_table, peak_rss_gib, study_dataset
+from common import cpu_model, machines_line, markdown_table, peak_rss_gib, study_dataset
 from rewardprop import DEFAULT_METHOD
+from rewardprop.ensemble import StackedRewards
 from runner import CsvTable
 
 RESULTS = Path(__file__).parent / "results"
@@ -49,27 +50,35 @@ COLUMNS = (
     "mse",
     "chosen",
     "peak_rss_gib",
+    "selection",
+    "machine",
 )
 
 
-def key(row: Any) -> tuple[str, float, int, int, int]:
+def key(row: Any) -> tuple[str, float, int, int, int, str, str]:
     return (
         row["task"],
         float(row["label_ratio"]),
         int(row["seed"]),
         int(row["n_jobs"]),
         int(row["repeat"]),
+        str(row["selection"]),
+        str(row["machine"]),
     )
 
 
-def run_one(task: str, ratio: float, seed: int, n_jobs: int, repeat: int) -> dict[str, Any]:
+def run_one(
+    task: str, ratio: float, seed: int, n_jobs: int, repeat: int, selection: str
+) -> dict[str, Any]:
     from rewardprop.study import masked_run
 
     data = study_dataset(task, TRANSITIONS)
     t0 = time.perf_counter()
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
-        run = masked_run(data, DEFAULT_METHOD, ratio, seed, params={"n_jobs": n_jobs})
+        run = masked_run(
+            data, DEFAULT_METHOD, ratio, seed, params={"n_jobs": n_jobs, "selection": selection}
+        )
     wall = time.perf_counter() - t0
     seconds = run.model.diagnostics_["seconds"]
     return {
@@ -83,17 +92,19 @@ def run_one(task: str, ratio: float, seed: int, n_jobs: int, repeat: int) -> dic
         "mse": run.mse,
         "chosen": run.model.chosen_,
         "peak_rss_gib": round(peak_rss_gib(), 2),
+        "selection": run.model.selection,
+        "machine": cpu_model(),
     }
 
 
 def report(rows: list[dict[str, Any]], command: str) -> None:
-    cols = ["task", "n_jobs", "repeat", "wall_s", *STAGE_COLUMNS, "mse", "chosen"]
+    cols = ["task", "selection", "machine", "n_jobs", "repeat", "wall_s", *STAGE_COLUMNS, "mse"]
     lines = [
         "# What the default costs at 10,000 transitions",
         "",
         f"Command: `{command}`",
         "",
-        f"Machine: {machine_facts()}.",
+        machines_line(rows),
         "",
         "Data: each task's study dataset (10,000 transitions), its first 10 % label mask. "
         "`n_jobs` -1 is one thread per core (the default); stage columns are seconds summed "
@@ -102,17 +113,23 @@ def report(rows: list[dict[str, Any]], command: str) -> None:
         *markdown_table(rows, cols),
         "",
     ]
-    by: dict[tuple[str, int], list[float]] = {}
+    by: dict[tuple[str, str, str, int], list[float]] = {}
     for r in rows:
-        by.setdefault((str(r["task"]), int(r["n_jobs"])), []).append(float(r["wall_s"]))
+        setting = (str(r["task"]), str(r["selection"]), str(r["machine"]))
+        by.setdefault((*setting, int(r["n_jobs"])), []).append(float(r["wall_s"]))
     summary = []
-    for task in dict.fromkeys(str(r["task"]) for r in rows):
-        one, many = by.get((task, 1)), by.get((task, -1))
+    for setting in dict.fromkeys(
+        (str(r["task"]), str(r["selection"]), str(r["machine"])) for r in rows
+    ):
+        one, many = by.get((*setting, 1)), by.get((*setting, -1))
+        name = f"{setting[0]} ({setting[1]}, {setting[2]})"
         if one and many:
             summary.append(
-                f"{task}: {min(one):.1f} s serial, {min(many):.1f} s threaded "
+                f"{name}: {min(one):.1f} s serial, {min(many):.1f} s threaded "
                 f"({min(many) / min(one):.2f}x)"
             )
+        elif many:
+            summary.append(f"{name}: {min(many):.1f} s threaded")
     if summary:
         lines += ["Fastest repeat per setting: " + "; ".join(summary) + ".", ""]
     MD.write_text("\n".join(lines))
@@ -127,15 +144,19 @@ def main() -> None:
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--n-jobs", nargs="+", type=int, default=[1, -1])
     ap.add_argument("--repeats", type=int, default=1)
+    ap.add_argument(
+        "--selection", default=StackedRewards().selection, help="the stack's choice rule"
+    )
     args = ap.parse_args()
     table = CsvTable(CSV, COLUMNS, key=key)
     done = table.finished_keys()
     for task in args.tasks:
         for repeat in range(args.repeats):
             for n_jobs in args.n_jobs:
-                if (task, args.ratio, args.seed, n_jobs, repeat) in done:
+                setting = (args.selection, cpu_model())
+                if (task, args.ratio, args.seed, n_jobs, repeat, *setting) in done:
                     continue
-                row = run_one(task, args.ratio, args.seed, n_jobs, repeat)
+                row = run_one(task, args.ratio, args.seed, n_jobs, repeat, args.selection)
                 table.append(row)
                 print(row, flush=True)
     report(table.read(), " ".join([".venv/bin/python bench/default_cost.py", *sys.argv[1:]]))
