@@ -24,7 +24,7 @@ from typing import Any
 import numpy as np
 
 from common import DATA, machine_facts, markdown_table
-from rewardprop.ensemble import SELECTIONS, choose
+from rewardprop.ensemble import SELECTIONS, choose, simplex_least_squares
 from runner import CsvTable
 
 RESULTS = Path(__file__).parent / "results"
@@ -145,9 +145,21 @@ def stack_pair(run: Run, pool: list[int]) -> Weights:
     return {"stack": 0.5, "stack_graph": 0.5} if "stack_graph" in run.candidates else {"stack": 1}
 
 
+def blend_bagged(run: Run, pool: list[int]) -> Weights:
+    """The blend's weights averaged over 20 Bayesian-bootstrap reweightings of the labels
+    (less variance in the weights where there are few labels; seeded)."""
+    E = np.stack([run.errors(c, pool) for c in run.candidates], axis=1)
+    rng = np.random.default_rng(0)
+    w = np.zeros(E.shape[1])
+    for _ in range(20):
+        w += simplex_least_squares(E * np.sqrt(rng.dirichlet(np.ones(len(E))))[:, None]) / 20
+    return {c: float(x) for c, x in zip(run.candidates, w, strict=True) if x > 1e-6}
+
+
 RULES: dict[str, Rule] = {
     **{name: package_rule(name) for name in SELECTIONS},
     "stack_pair": stack_pair,
+    "blend_bagged": blend_bagged,
     "mean_top2": mean_top2,
     "inverse_mse_within_se": inverse_mse,
 }
