@@ -308,8 +308,10 @@ def main() -> None:
         "",
         f"Machine: {machine_facts()}.",
         "",
-        "Command: `.venv/bin/python bench/default_accuracy.py --methods stack:candidates "
-        "--ratios 0.1 0.01 0.05 --workers 2`, then `.venv/bin/python bench/default_selection.py`.",
+        "Command: the accuracy study's runs of the default (`.venv/bin/python "
+        "bench/reward_accuracy.py --jobs grid --methods stack --ratios R --workers 2` keeps "
+        "their candidates; so does `bench/default_accuracy.py --methods stack:candidates`), "
+        "then `.venv/bin/python bench/default_selection.py`.",
         "",
         f"{n} kept runs. Per rule and label ratio: on how many tasks the rule's mean MSE over "
         "the masks is below the best other method's in `reward_accuracy.csv`, and its median "
