@@ -113,15 +113,14 @@ def report(rows: list[dict[str, Any]], command: str) -> None:
         *markdown_table(rows, cols),
         "",
     ]
-    by: dict[tuple[str, str, str, int], list[float]] = {}
+    # wall seconds per (task, selection, machine), then per thread count
+    by: dict[tuple[str, str, str], dict[int, list[float]]] = {}
     for r in rows:
         setting = (str(r["task"]), str(r["selection"]), str(r["machine"]))
-        by.setdefault((*setting, int(r["n_jobs"])), []).append(float(r["wall_s"]))
+        by.setdefault(setting, {}).setdefault(int(r["n_jobs"]), []).append(float(r["wall_s"]))
     summary = []
-    for setting in dict.fromkeys(
-        (str(r["task"]), str(r["selection"]), str(r["machine"])) for r in rows
-    ):
-        one, many = by.get((*setting, 1)), by.get((*setting, -1))
+    for setting, walls in by.items():
+        one, many = walls.get(1), walls.get(-1)
         name = f"{setting[0]} ({setting[1]}, {setting[2]})"
         if one and many:
             summary.append(
@@ -150,10 +149,10 @@ def main() -> None:
     args = ap.parse_args()
     table = CsvTable(CSV, COLUMNS, key=key)
     done = table.finished_keys()
+    setting = (args.selection, cpu_model())
     for task in args.tasks:
         for repeat in range(args.repeats):
             for n_jobs in args.n_jobs:
-                setting = (args.selection, cpu_model())
                 if (task, args.ratio, args.seed, n_jobs, repeat, *setting) in done:
                     continue
                 row = run_one(task, args.ratio, args.seed, n_jobs, repeat, args.selection)

@@ -404,14 +404,15 @@ def drop_stale_default(ratios: Iterable[float]) -> int:
     def run_key(r: dict[str, Any]) -> tuple[str, str, int]:
         return (str(r["task"]), f"{float(r['label_ratio']):g}", int(r["seed"]))
 
+    held = DEFAULT_TABLE.read()
     stale = {
         run_key(r)
-        for r in DEFAULT_TABLE.read()
+        for r in held
         if (r.get("selection") or "argmin") != rule and run_key(r)[1] in wanted
     }
     if not stale:
         return 0
-    DEFAULT_TABLE.rewrite(r for r in DEFAULT_TABLE.read() if run_key(r) not in stale)
+    DEFAULT_TABLE.rewrite(r for r in held if run_key(r) not in stale)
     MAIN_TABLE.rewrite(
         r for r in MAIN_TABLE.read() if not (r["method"] == DEFAULT and run_key(r) in stale)
     )

@@ -149,8 +149,8 @@ def choose(errors: dict[str, F64], rule: str = "argmin") -> Choice:
     if rule == "blend":
         w = simplex_least_squares(np.stack([np.asarray(errors[c], float) for c in names], 1))
         keep = w > 1e-6
-        w = w[keep] / w[keep].sum()
-        return {c: float(x) for c, x in zip(np.array(names)[keep], w, strict=True)}
+        total = float(w[keep].sum())
+        return {c: float(x) / total for c, x, k in zip(names, w, keep, strict=True) if k}
     raise ValueError(f"unknown selection {rule!r}: use one of {', '.join(SELECTIONS)}")
 
 
@@ -644,16 +644,19 @@ class StackedRewards(Estimator):
                 seconds[f"refit {name}"] = fit_s
         # after the pool: while it ran, its threads held the warning hooks
         self._rewarn(caught)
+        # each candidate the answer (or the kept record) needs, clipped to the given range
+        at_missing = {
+            c: np.clip(combiner.predict_missing(c, bag), lo, hi)
+            for c in (candidates if keep_all else choice)
+        }
         out = rewards.copy()
-        out[miss] = combiner.predict_missing_choice(choice, bag, lo, hi)
+        out[miss] = sum(w * at_missing[c] for c, w in choice.items())
         out[lab] = rewards[lab]
         self.transduction_ = out
         if keep_all:
             self.candidates_ = {
                 "folds": folds,
-                "missing": {
-                    c: combiner.predict_missing_choice({c: 1.0}, bag, lo, hi) for c in candidates
-                },
+                "missing": at_missing,
                 "fold_predictions": {
                     f"{c}|{','.join(map(str, ids))}|{test}": pred
                     for (c, ids, test), pred in combiner.fold_predictions().items()
@@ -1073,23 +1076,9 @@ class _Combiner:
             )
         )
 
-    def predict_missing_choice(self, choice: Choice, bag: F64, lo: float, hi: float) -> F64:
-        """The choice at the missing rewards, each candidate clipped to ``[lo, hi]``."""
-        return np.asarray(
-            sum(w * np.clip(self.predict_missing(c, bag), lo, hi) for c, w in choice.items())
-        )
-
     def cv_mse(self, cand: str, fold_ids: Sequence[int]) -> float:
         """Cross-validated error among the folds ``fold_ids`` (each predicted from the others)."""
-        sq = [
-            (
-                self.predict_fold(cand, [j for j in fold_ids if j != i], i)
-                - self.rewards[self.folds[i]]
-            )
-            ** 2
-            for i in fold_ids
-        ]
-        return float(np.mean(np.concatenate(sq)))
+        return float(np.mean(self.cv_errors(cand, fold_ids) ** 2))
 
     def predict_missing(self, cand: str, bag: F64) -> F64:
         """The chosen candidate at the missing rewards, fitted on every fold."""
