@@ -26,6 +26,26 @@ def cpu_model() -> str:
     return platform.processor() or platform.machine() or "unknown"
 
 
+def code_version() -> str:
+    """The commit the measured code is at (``git rev-parse --short HEAD``), with ``+changes``
+    when ``src/`` differs from it: a cost row names the code it timed."""
+    import subprocess
+
+    root = Path(__file__).resolve().parent.parent
+    try:
+        head = subprocess.run(
+            ["git", "rev-parse", "--short", "HEAD"],
+            cwd=root, capture_output=True, text=True, check=True,
+        ).stdout.strip()  # fmt: skip
+        dirty = subprocess.run(
+            ["git", "status", "--porcelain", "--", "src"],
+            cwd=root, capture_output=True, text=True, check=True,
+        ).stdout.strip()  # fmt: skip
+    except (OSError, subprocess.CalledProcessError):
+        return "unknown"
+    return head + ("+changes" if dirty else "")
+
+
 def machines_line(rows: Iterable[Mapping[str, Any]]) -> str:
     """The report line that counts a study's rows per ``machine`` and names this one."""
     counts = Counter(str(r["machine"]) for r in rows)

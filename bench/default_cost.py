@@ -19,7 +19,14 @@ import warnings
 from pathlib import Path
 from typing import Any
 
-from common import cpu_model, machines_line, markdown_table, peak_rss_gib, study_dataset
+from common import (
+    code_version,
+    cpu_model,
+    machines_line,
+    markdown_table,
+    peak_rss_gib,
+    study_dataset,
+)
 from rewardprop import DEFAULT_METHOD
 from rewardprop.ensemble import StackedRewards
 from runner import CsvTable
@@ -52,10 +59,13 @@ COLUMNS = (
     "peak_rss_gib",
     "selection",
     "machine",
+    "code",
 )
+#: the code of the rows made before the ``code`` column (sessions 6-11)
+EARLIER_CODE = "d88d55c or earlier"
 
 
-def key(row: Any) -> tuple[str, float, int, int, int, str, str]:
+def key(row: Any) -> tuple[str, float, int, int, int, str, str, str]:
     return (
         row["task"],
         float(row["label_ratio"]),
@@ -64,6 +74,7 @@ def key(row: Any) -> tuple[str, float, int, int, int, str, str]:
         int(row["repeat"]),
         str(row["selection"]),
         str(row["machine"]),
+        str(row.get("code") or EARLIER_CODE),
     )
 
 
@@ -94,11 +105,14 @@ def run_one(
         "peak_rss_gib": round(peak_rss_gib(), 2),
         "selection": run.model.selection,
         "machine": cpu_model(),
+        "code": code_version(),
     }
 
 
 def report(rows: list[dict[str, Any]], command: str) -> None:
-    cols = ["task", "selection", "machine", "n_jobs", "repeat", "wall_s", *STAGE_COLUMNS, "mse"]
+    cols = ["task", "selection", "machine", "code", "n_jobs", "repeat", "wall_s"]
+    cols += [*STAGE_COLUMNS, "mse"]
+    rows = [{**r, "code": r.get("code") or EARLIER_CODE} for r in rows]
     lines = [
         "# What the default costs at 10,000 transitions",
         "",
@@ -113,15 +127,15 @@ def report(rows: list[dict[str, Any]], command: str) -> None:
         *markdown_table(rows, cols),
         "",
     ]
-    # wall seconds per (task, selection, machine), then per thread count
-    by: dict[tuple[str, str, str], dict[int, list[float]]] = {}
+    # wall seconds per (task, selection, machine, code), then per thread count
+    by: dict[tuple[str, str, str, str], dict[int, list[float]]] = {}
     for r in rows:
-        setting = (str(r["task"]), str(r["selection"]), str(r["machine"]))
+        setting = (str(r["task"]), str(r["selection"]), str(r["machine"]), str(r["code"]))
         by.setdefault(setting, {}).setdefault(int(r["n_jobs"]), []).append(float(r["wall_s"]))
     summary = []
     for setting, walls in by.items():
         one, many = walls.get(1), walls.get(-1)
-        name = f"{setting[0]} ({setting[1]}, {setting[2]})"
+        name = f"{setting[0]} ({setting[1]}, {setting[2]}, code {setting[3]})"
         if one and many:
             summary.append(
                 f"{name}: {min(one):.1f} s serial, {min(many):.1f} s threaded "
@@ -149,7 +163,7 @@ def main() -> None:
     args = ap.parse_args()
     table = CsvTable(CSV, COLUMNS, key=key)
     done = table.finished_keys()
-    setting = (args.selection, cpu_model())
+    setting = (args.selection, cpu_model(), code_version())
     for task in args.tasks:
         for repeat in range(args.repeats):
             for n_jobs in args.n_jobs:

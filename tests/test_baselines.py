@@ -112,3 +112,41 @@ def test_held_out_predictions_match_the_estimate(name: str) -> None:
     # the stack's estimate is their error corrected for its refit; the raw error is reported
     raw = est.validation_.get("mse_folds", est.validation_["mse"])
     assert mse == pytest.approx(raw, rel=1e-12)
+
+
+def test_phi_gcn_potential_matches_a_dense_textbook_gcn() -> None:
+    """The fit propagates the inputs once and the output by a scatter-add; a dense A applied
+    forwards each epoch must train to the same potential (float32 rounding apart)."""
+    import torch
+
+    from rewardprop.baselines.semi import gcn_potential
+
+    rng = np.random.default_rng(0)
+    n, d = 60, 5
+    ids = np.repeat(np.arange(3), 20)
+    X = rng.normal(size=(n, d))
+    lab = np.zeros(n, dtype=bool)
+    lab[::4] = True
+    y = rng.normal(size=int(lab.sum()))
+    got = gcn_potential(X, ids, lab, y, hidden=8, lam=0.5, epochs=25, lr=1e-2, seed=3)
+
+    A = np.eye(n)
+    same = np.flatnonzero(ids[1:] == ids[:-1])
+    A[same, same + 1] = A[same + 1, same] = 1.0
+    deg = A.sum(1)
+    A_t = torch.as_tensor(A / np.sqrt(np.outer(deg, deg)), dtype=torch.float32)
+    L = torch.as_tensor(np.diag(deg - 1) - (A - np.eye(n)), dtype=torch.float32)
+    torch.manual_seed(3)
+    w1, w2 = torch.nn.Linear(d, 8), torch.nn.Linear(8, 1)
+    opt = torch.optim.Adam([*w1.parameters(), *w2.parameters()], lr=1e-2)
+    Xt = torch.as_tensor(X, dtype=torch.float32)
+    yt = torch.as_tensor(y, dtype=torch.float32)
+    for _ in range(25):
+        opt.zero_grad()
+        phi = (A_t @ w2(torch.relu(A_t @ w1(Xt)))).squeeze(-1)
+        loss = ((phi[torch.as_tensor(lab)] - yt) ** 2).mean() + 0.5 * (phi @ L @ phi) / n
+        loss.backward()
+        opt.step()
+    with torch.no_grad():
+        want = (A_t @ w2(torch.relu(A_t @ w1(Xt)))).squeeze(-1).numpy()
+    np.testing.assert_allclose(got, want, atol=2e-5)

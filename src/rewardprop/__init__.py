@@ -1,15 +1,23 @@
 """rewardprop: fill missing rewards in offline RL datasets by propagation on a learned graph.
 
-Importing the package does no work: threads are set by the CLI (or by calling
-:func:`rewardprop.threads.set_threads`), simulators load only when a task is made, and the
-names below are imported on first use (so the command line starts, and stops on Ctrl-C,
-without loading numpy, scipy and FAISS first).
+Importing the package does no work (it only asks idle OpenMP threads to sleep, below): threads
+are set by the CLI (or by calling :func:`rewardprop.threads.set_threads`), simulators load only
+when a task is made, and the names below are imported on first use (so the command line
+starts, and stops on Ctrl-C, without loading numpy, scipy and FAISS first).
 """
 
 from __future__ import annotations
 
+import os
 from importlib import import_module
 from typing import TYPE_CHECKING, Any
+
+# OpenMP threads that finish a parallel region sleep instead of spinning (read once, when
+# FAISS's or torch's libgomp loads, so only where neither was imported first; a value the
+# user set is kept): the default stack runs one fit per core, and FAISS's spinning threads in
+# one lane took the cycles of the other lane's torch fit (hammer's stack at 10k on 2 cores:
+# 30.6 / 34.5 s wall, 26.8 / 28.1 s with them sleeping)
+os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
 
 if TYPE_CHECKING:
     from rewardprop.data.transitions import Transitions

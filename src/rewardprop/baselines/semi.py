@@ -7,6 +7,7 @@ import warnings
 from typing import ClassVar
 
 import numpy as np
+import scipy.sparse
 
 from rewardprop.baselines.base import F64, BaselineModel
 from rewardprop.baselines.nets import MLPConfig, train_mlp
@@ -165,49 +166,83 @@ class PhiGCN(BaselineModel):
         self.random_state = random_state
 
     def _fit_predict(self, X: F64, rewards: F64, lab: np.ndarray, t: Transitions) -> F64:
-        import torch
-
-        n = X.shape[0]
-        ids = t.episode_ids()
-        src = np.flatnonzero(ids[1:] == ids[:-1])
-        i = np.r_[src, src + 1, np.arange(n)]
-        j = np.r_[src + 1, src, np.arange(n)]
-        deg = np.bincount(i, minlength=n).astype(np.float64)
-        vals = 1.0 / np.sqrt(deg[i] * deg[j])
-        A = torch.sparse_coo_tensor(
-            torch.as_tensor(np.vstack([i, j])),
-            torch.as_tensor(vals, dtype=torch.float32),
-            (n, n),
-            check_invariants=True,
-        ).coalesce()
-        # Laplacian of the trajectory graph without self-loops: L = D - A
-        e_i, e_j = np.r_[src, src + 1], np.r_[src + 1, src]
         mu, sd = location_scale(rewards[lab])
-        y = torch.as_tensor(((rewards[lab] - mu) / sd).astype(np.float32))
-        lab_t = torch.as_tensor(np.flatnonzero(lab))
-        Xt = torch.as_tensor(np.asarray(X, dtype=np.float32))
-        with TORCH_RNG_LOCK:
-            torch.manual_seed(self.random_state)
-            w1 = torch.nn.Linear(X.shape[1], self.hidden)
-            w2 = torch.nn.Linear(self.hidden, 1)
-        opt = torch.optim.Adam([*w1.parameters(), *w2.parameters()], lr=self.lr)
-        ei, ej = torch.as_tensor(e_i), torch.as_tensor(e_j)
-
-        def forward() -> torch.Tensor:
-            h = torch.relu(torch.sparse.mm(A, w1(Xt)))
-            out: torch.Tensor = torch.sparse.mm(A, w2(h)).squeeze(-1)
-            return out
-
-        for _ in range(self.epochs):
-            opt.zero_grad()
-            phi = forward()
-            sup = ((phi[lab_t] - y) ** 2).mean()
-            # Phi^T L Phi = 1/2 sum over directed edges (phi_i - phi_j)^2
-            smooth = 0.5 * ((phi[ei] - phi[ej]) ** 2).sum() / n
-            loss = sup + self.lam * smooth
-            loss.backward()
-            opt.step()
-        with torch.no_grad():
-            phi_np = forward().numpy().astype(np.float64)
-        out: F64 = phi_np[~lab] * sd + mu
+        phi = gcn_potential(
+            X,
+            t.episode_ids(),
+            lab,
+            (rewards[lab] - mu) / sd,
+            hidden=self.hidden,
+            lam=self.lam,
+            epochs=self.epochs,
+            lr=self.lr,
+            seed=self.random_state,
+        )
+        out: F64 = phi[~lab] * sd + mu
         return out
+
+
+def gcn_potential(
+    X: F64,
+    episode_ids: np.ndarray,
+    lab: np.ndarray,
+    y: F64,
+    *,
+    hidden: int,
+    lam: float,
+    epochs: int,
+    lr: float,
+    seed: int,
+) -> F64:
+    """Phi_GCN's output at every node after ``epochs`` of full-batch Adam: a two-layer GCN
+    ``A (relu(A (X W1^T + b1)) w2 + b2)`` over the trajectory graph's normalised adjacency A
+    (self-loops included), fitted to ``y`` at the labelled nodes plus ``lam`` times the
+    Laplacian smoothness of its output."""
+    import torch
+
+    n = X.shape[0]
+    ids = np.asarray(episode_ids)
+    src = np.flatnonzero(ids[1:] == ids[:-1])
+    i = np.r_[src, src + 1, np.arange(n)]
+    j = np.r_[src + 1, src, np.arange(n)]
+    deg = np.bincount(i, minlength=n).astype(np.float64)
+    vals = 1.0 / np.sqrt(deg[i] * deg[j])
+    # Laplacian of the trajectory graph without self-loops: L = D - A
+    e_i, e_j = np.r_[src, src + 1], np.r_[src + 1, src]
+    y_t = torch.as_tensor(np.asarray(y, dtype=np.float32))
+    lab_t = torch.as_tensor(np.flatnonzero(lab))
+    # A (X W1^T + 1 b1^T) = (A X) W1^T + (A 1) b1^T: the inputs are fixed, so their
+    # propagation is done once, in float64, rather than forwards and backwards each epoch
+    # (it was half of the fit's time)
+    A = scipy.sparse.csr_matrix((vals, (i, j)), shape=(n, n))
+    AX = torch.as_tensor((A @ np.asarray(X, dtype=np.float64)).astype(np.float32))
+    A1 = torch.as_tensor(np.asarray(A.sum(axis=1)).ravel().astype(np.float32))[:, None]
+    # the output layer's propagation on its one column: a gather and a scatter-add, which
+    # cost a third of torch's sparse product there
+    a_i, a_j = torch.as_tensor(i), torch.as_tensor(j)
+    a_v = torch.as_tensor(vals.astype(np.float32))
+    with TORCH_RNG_LOCK:
+        torch.manual_seed(seed)
+        w1 = torch.nn.Linear(X.shape[1], hidden)
+        w2 = torch.nn.Linear(hidden, 1)
+    opt = torch.optim.Adam([*w1.parameters(), *w2.parameters()], lr=lr)
+    ei, ej = torch.as_tensor(e_i), torch.as_tensor(e_j)
+
+    def forward() -> torch.Tensor:
+        h = torch.relu(AX @ w1.weight.T + A1 * w1.bias)
+        v = w2(h).squeeze(-1)
+        out: torch.Tensor = torch.zeros(n).index_add_(0, a_i, a_v * v[a_j])
+        return out
+
+    for _ in range(epochs):
+        opt.zero_grad()
+        phi = forward()
+        sup = ((phi[lab_t] - y_t) ** 2).mean()
+        # Phi^T L Phi = 1/2 sum over directed edges (phi_i - phi_j)^2
+        smooth = 0.5 * ((phi[ei] - phi[ej]) ** 2).sum() / n
+        loss = sup + lam * smooth
+        loss.backward()
+        opt.step()
+    with torch.no_grad():
+        phi_np: F64 = forward().numpy().astype(np.float64)
+    return phi_np
