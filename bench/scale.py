@@ -26,7 +26,7 @@ from typing import Any
 
 import numpy as np
 
-from common import episode_steps, peak_rss_gib
+from common import code_version, cpu_model, episode_steps, peak_rss_gib
 from runner import CsvTable, emit_result, optional_float, result_of
 
 HERE = Path(__file__).parent
@@ -167,6 +167,8 @@ def run_one(task: str, z: int, mode: str, threads: int, work: Path) -> dict[str,
         "solver": model.solver_,
         "n_iter": model.n_iter_,
         "residual": model.residual_,
+        "machine": cpu_model(),
+        "code": code_version(),
     }
     return row
 
@@ -243,13 +245,18 @@ COLUMNS = (
     "solver",
     "n_iter",
     "residual",
+    "machine",
+    "code",
 )
+#: the machine and code of the rows made before those columns (every committed report of
+#: sessions 3-11 named the Intel Xeon)
+EARLIER_MACHINE, EARLIER_CODE = "Intel(R) Xeon(R) Processor", "before session 12"
 
 
 def results_table(path: Path) -> CsvTable:
     """scale.csv: text for the names, integers for Z and n_iter, floats (or None) else; rows
     from before the task column are drawer-open's (43 columns, 17 varying)."""
-    text = ("task", "mode", "backend", "solver")
+    text = ("task", "mode", "backend", "solver", "machine", "code")
     types: dict[str, Any] = {c: optional_float for c in COLUMNS if c not in text}
     types.update(Z=int, n_iter=int, columns=_int_or(43), varying_columns=_int_or(17))
     return _Table(path, COLUMNS, types=types)
@@ -267,6 +274,8 @@ class _Table(CsvTable):
         for r in rows:
             if not r.get("task"):
                 r["task"] = TASK
+            r["machine"] = r.get("machine") or EARLIER_MACHINE
+            r["code"] = r.get("code") or EARLIER_CODE
             for col in ("columns", "varying_columns"):
                 if isinstance(r.get(col), str) or r.get(col) is None:
                     r[col] = self.types[col](r.get(col) or "")

@@ -118,6 +118,42 @@ def test_leave_one_out_gradient_matches_finite_differences() -> None:
         np.testing.assert_allclose(grad, fd, rtol=1e-5, atol=1e-9)
 
 
+@pytest.mark.parametrize(
+    ("float64_limit", "limit", "dtype"), [(0, 2**30, np.float32), (0, 0, None)]
+)
+def test_leave_one_out_float32_cache_and_no_cache_agree_with_float64(
+    monkeypatch: pytest.MonkeyPatch, float64_limit: int, limit: int, dtype: object
+) -> None:
+    """Beyond FLOAT64_CACHE_BYTES the factor distances are cached in float32, beyond
+    CACHE_BYTES recomputed: the loss and gradient stay the float64 cache's (float32
+    rounding apart; exactly when recomputed)."""
+    import rewardprop.fit as fit_module
+
+    t, _ = smooth_dataset(n=300, seed=5, label_ratio=1.0)
+    layout = build_layout(
+        FactorSpec.per_column(t.obs_dim, t.act_dim), t.observations, t.actions, None
+    )
+    X = layout.transform(t.observations, t.actions, None)
+    r = np.asarray(t.rewards)
+    nbrs = np.array([np.r_[0:i, i + 1 : 120] for i in range(120)])[:, :16]
+    phi = np.log(initial_theta(layout, 2.0) * 30) + np.linspace(-0.5, 0.5, layout.n_factors)
+    ref = LeaveOneOut(X[:120], r[:120], np.arange(120), nbrs, layout, 2.0)
+    assert ref.cache is not None and ref.cache[0].dtype == np.float64
+    monkeypatch.setattr(fit_module, "FLOAT64_CACHE_BYTES", float64_limit)
+    monkeypatch.setattr(fit_module, "CACHE_BYTES", limit)
+    other = LeaveOneOut(X[:120], r[:120], np.arange(120), nbrs, layout, 2.0)
+    if dtype is None:
+        assert other.cache is None
+    else:
+        assert other.cache is not None and other.cache[0].dtype == dtype
+    (l0, g0), (l1, g1) = ref.loss_grad(phi), other.loss_grad(phi)
+    assert g1.dtype == np.float64
+    tol = 1e-5 if dtype is not None else 1e-12
+    np.testing.assert_allclose(l1, l0, rtol=tol)
+    np.testing.assert_allclose(g1, g0, rtol=tol, atol=tol * np.abs(g0).max())
+    np.testing.assert_allclose(other.max_weight(np.exp(phi)), ref.max_weight(np.exp(phi)), rtol=tol)
+
+
 def test_fit_never_ends_at_a_one_hot_graph() -> None:
     t, _ = smooth_dataset(n=1500, seed=6, label_ratio=0.2)
     m = RewardPropagator(k=16).fit(t)
@@ -397,21 +433,32 @@ def test_the_fit_does_not_search_again_for_a_theta_it_searched(
     monkeypatch: pytest.MonkeyPatch,
 ) -> None:
     """The final graph's neighbours reuse a round's search when the best round was not the
-    last: every search of the fit is for a different theta-scaled base."""
+    last, and a round's validation queries and the next round's search share one index: every
+    index the fit builds is of a different theta-scaled base."""
     import hashlib
 
     import rewardprop.fit as fit_module
 
     bases: list[str] = []
-    search = fit_module.knn
+    searches: list[str] = []
+    index_class = fit_module.NeighbourIndex
 
-    def spy(base: np.ndarray, *args: object, **kwargs: object) -> object:
-        bases.append(hashlib.sha1(np.ascontiguousarray(base).tobytes()).hexdigest())
-        return search(base, *args, **kwargs)  # type: ignore[arg-type]
+    class Spy(index_class):  # type: ignore[misc, valid-type]
+        def __init__(self, base: np.ndarray, *args: object, **kwargs: object) -> None:
+            bases.append(hashlib.sha1(np.ascontiguousarray(base).tobytes()).hexdigest())
+            super().__init__(base, *args, **kwargs)  # type: ignore[arg-type]
 
-    monkeypatch.setattr(fit_module, "knn", spy)
+        def search(self, *args: object, **kwargs: object) -> object:
+            searches.append("validation" if kwargs.get("query_rows") is None else "fit")
+            return super().search(*args, **kwargs)  # type: ignore[arg-type]
+
+    monkeypatch.setattr(fit_module, "NeighbourIndex", Spy)
+    monkeypatch.setattr(fit_module, "knn", None)  # every search of the fit goes through an index
     t, _ = smooth_dataset(n=400, seed=1, label_ratio=0.5)
     m = RewardPropagator(random_state=0, k=8).fit(t)
     vals = [h["val_mse"] for h in m.diagnostics_["fit_history"]]
     assert int(np.nanargmin(vals)) < len(vals) - 1  # the case: the best round is not the last
-    assert len(bases) == len(set(bases)) == 3  # initial theta, rounds 2 and 3; none repeated
+    # the initial theta's search, the grid-scaled theta's validation, then per round one index
+    # for its validation and the next round's search; the best round's is not built again
+    assert len(bases) == len(set(bases)) == 5
+    assert searches.count("fit") == 3 and searches.count("validation") == 4

@@ -37,7 +37,7 @@ from rewardprop.graph.edges import (
 )
 from rewardprop.graph.features import FeatureLayout
 from rewardprop.graph.model import EdgeModel, candidate_count, scale_columns
-from rewardprop.graph.neighbours import knn
+from rewardprop.graph.neighbours import NeighbourIndex, knn
 from rewardprop.metrics import location_scale
 from rewardprop.seeding import make_rng
 from rewardprop.threads import map_blocks
@@ -46,6 +46,11 @@ F64 = npt.NDArray[np.float64]
 I64 = npt.NDArray[np.int64]
 #: cached (n, k, F) distances above this many bytes are recomputed per evaluation instead
 CACHE_BYTES = 256 * 2**20
+#: ... and kept in float32 when their float64 copy would take more than this: each of the
+#: fit's ~200 loss evaluations reads the whole cache, so it costs its size in memory traffic
+#: (humanoid-run 100k: 8k queries x 32 x 87 factors, 178 MB in float64, 39 ms an
+#: evaluation); the study's 10k fits (18 MB) stay in float64
+FLOAT64_CACHE_BYTES = 64 * 2**20
 SCALE_GRID = np.logspace(-1.0, 4.0, 21)
 
 
@@ -131,9 +136,15 @@ class LeaveOneOut:
         self.n_evaluations = 0
         nq, k = neighbours.shape
         self.chunks = row_chunks(nq, k, X.shape[1])
-        self.cache: list[F64] | None = None
-        if nq * k * layout.n_factors * 8 <= CACHE_BYTES:
+        self.cache: list[np.ndarray] | None = None
+        size = nq * k * layout.n_factors
+        if size * 8 <= FLOAT64_CACHE_BYTES:
             self.cache = map_blocks(self._rho_sq, self.chunks)
+        elif size * 4 <= CACHE_BYTES:
+            # float32 rather than recomputed at every evaluation (humanoid-run 1M: 20k queries
+            # x 32 x 87 factors, 0.30 s an evaluation recomputed, 145 of them); the loss and
+            # gradient still sum in float64 across blocks
+            self.cache = map_blocks(lambda sl: self._rho_sq(sl).astype(np.float32), self.chunks)
 
     def _rho_sq(self, sl: slice) -> F64:
         return factor_sq_distances(
@@ -153,14 +164,18 @@ class LeaveOneOut:
         def block(i: int) -> tuple[float, F64]:
             sl = self.chunks[i]
             rho_sq = self.rho_sq(i)
-            w = softmax_neg(contract_last(rho_sq, theta))
+            # a float32 cache is contracted in float32 (an upcast would copy it each time)
+            th = theta.astype(rho_sq.dtype, copy=False)
+            w = softmax_neg(contract_last(rho_sq, th).astype(np.float64, copy=False))
             r_nb = self.r[self.neighbours[sl]]
             xi = np.einsum("ij,ij->i", w, r_nb)
             err = xi - self.r[self.queries[sl]]
             # d xi / d theta_f = -sum_k w_k (r_k - xi) rho_kf^2
             coef = err[:, None] * w * (r_nb - xi[:, None])
-            g: F64 = coef.reshape(-1) @ rho_sq.reshape(-1, rho_sq.shape[-1])
-            return 0.5 * float(err @ err), g
+            g = coef.reshape(-1).astype(rho_sq.dtype, copy=False) @ rho_sq.reshape(
+                -1, rho_sq.shape[-1]
+            )
+            return 0.5 * float(err @ err), np.asarray(g, dtype=np.float64)
 
         total = 0.0
         grad = np.zeros_like(theta)
@@ -171,7 +186,7 @@ class LeaveOneOut:
 
     def max_weight(self, theta: F64) -> float:
         vals = [
-            softmax_neg(contract_last(self.rho_sq(i), theta)).max(axis=1)
+            softmax_neg(contract_last(self.rho_sq(i), theta).astype(np.float64)).max(axis=1)
             for i in range(len(self.chunks))
         ]
         return float(np.concatenate(vals).mean())
@@ -213,20 +228,36 @@ def fit_linear(
     # the rounds' searches by theta: the final graph's is one of them when the best round
     # was not the last, and is then not searched again
     searched: dict[bytes, I64] = {}
+    # the index of the training points in each theta's space: a round's validation queries
+    # and the next round's leave-one-out search share it (humanoid-run 1M: 80k points in 88
+    # dimensions, 7 s an HNSW build); the last two are kept
+    indexes: dict[bytes, NeighbourIndex] = {}
+    n_val = 0 if X_val is None else X_val.shape[0]
+
+    def index_for(th: F64) -> NeighbourIndex:
+        key = th.tobytes()
+        if key not in indexes:
+            t0 = time.perf_counter()
+            if len(indexes) >= 2:
+                del indexes[next(iter(indexes))]
+            indexes[key] = NeighbourIndex(
+                scale_columns(X_train, th, layout.owner),
+                n_cand + 1,
+                queries.size + n_val,
+                backend=backend,
+                device=device,
+                seed=seed,
+            )
+            search_seconds[0] += time.perf_counter() - t0
+        return indexes[key]
 
     def neighbours_for(th: F64) -> I64:
         key = th.tobytes()
         if key in searched:
             return searched[key]
+        index = index_for(th)
         t0 = time.perf_counter()
-        res = knn(
-            scale_columns(X_train, th, layout.owner),
-            n_cand,
-            backend=backend,
-            device=device,
-            seed=seed,
-            query_rows=queries,
-        )
+        res = index.search(n_cand, query_rows=queries)
         search_seconds[0] += time.perf_counter() - t0
         idx = res.indices
         e = edge_energies(
@@ -239,7 +270,7 @@ def fit_linear(
         if X_val is None or rv is None or len(rv) == 0:
             return None
         model = EdgeModel(layout, p, linear_energy(th), th, k, True, backend, device, seed)
-        pred = model.predict(X_val, X_train, r, k=k, n_candidates=n_cand)
+        pred = model.predict(X_val, X_train, r, k=k, n_candidates=n_cand, index=index_for(th))
         return float(np.mean((pred - rv) ** 2)) * sd * sd
 
     # (1)-(2): one global scale on a grid; the neighbour ranking does not depend on it

@@ -23,7 +23,7 @@ from rewardprop.graph.edges import (
     with_episode_neighbours,
 )
 from rewardprop.graph.features import FeatureLayout
-from rewardprop.graph.neighbours import knn
+from rewardprop.graph.neighbours import NeighbourIndex, knn
 
 F64 = npt.NDArray[np.float64]
 I64 = npt.NDArray[np.int64]
@@ -108,19 +108,29 @@ class EdgeModel:
         rb: F64,
         k: int | None = None,
         n_candidates: int | None = None,
+        index: NeighbourIndex | None = None,
     ) -> F64:
-        """Inductive prediction: softmax-weighted mean of the k lowest-energy base points."""
+        """Inductive prediction: softmax-weighted mean of the k lowest-energy base points.
+
+        ``index``: an index of ``Xb`` in this model's search space (theta-scaled) to query
+        instead of building one."""
         k = self.k if k is None else k
         kc = min(self.n_candidates(k, Xb.shape[0]) if n_candidates is None else n_candidates,
                  Xb.shape[0])  # fmt: skip
-        res = knn(
-            scale_columns(Xb, self.theta, self.layout.owner),
-            kc,
-            queries=scale_columns(Xq, self.theta, self.layout.owner),
-            backend=self.backend,
-            device=self.device,
-            seed=self.seed,
-        )
+        queries = scale_columns(Xq, self.theta, self.layout.owner)
+        if index is None:
+            res = knn(
+                scale_columns(Xb, self.theta, self.layout.owner),
+                kc,
+                queries=queries,
+                backend=self.backend,
+                device=self.device,
+                seed=self.seed,
+            )
+        else:
+            if index.base.shape != Xb.shape:
+                raise ValueError(f"index of {index.base.shape} points, base {Xb.shape}")
+            res = index.search(kc, queries)
         e = edge_energies(Xq, Xb, res.indices, self.layout.factor_starts, self.p, self.energy)
         e, nb = top_k_by_energy(e, res.indices, min(k, kc))
         out: F64 = np.einsum("ij,ij->i", softmax_neg(e), rb[nb])

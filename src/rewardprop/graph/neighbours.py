@@ -26,9 +26,13 @@ BACKENDS = ("auto", "flat", "hnsw", "ivf", "torch")
 #: (bench/results/neighbour_search.md); 40k x 40k x 17 (the scale study's 40k row) and every
 #: 10k study dataset stay exact
 FLAT_WORK = 5e10
-#: HNSW links per node: 16 in few dimensions (1M x 17: recall 0.99), 32 beyond
-#: (100k x 88: recall 0.89 with 16, 0.98 with 32, at efSearch 48)
-HNSW_M_LOW, HNSW_M_HIGH, HNSW_HIGH_DIM = 16, 32, 32
+#: HNSW links per node and efConstruction: 16 and 40 in few dimensions (1M x 17: recall
+#: 0.99), 24 and 20 beyond. On humanoid-run's 100k theta-scaled points in 88 dimensions,
+#: at efSearch 48: M 32 / efConstruction 40 built and searched in 16.5 s at recall 0.980,
+#: M 24 / 20 in 7.5-11 s at 0.94, with the same MSE on the hidden rewards (4.78e-6 against
+#: 4.78e-6; bench/results/scale.md); M 16 / 20 0.92, M 8 / 16 0.65
+HNSW_M_LOW, HNSW_M_HIGH, HNSW_HIGH_DIM = 16, 24, 32
+HNSW_EF_CONSTRUCTION_LOW, HNSW_EF_CONSTRUCTION_HIGH = 40, 20
 #: nearest neighbours per node a fitted TRAIN keeps from its graph's search (``nearest_``),
 #: for ``suggest``'s graph strategy: 40 bytes per node, where a second search in 88
 #: dimensions cost 29 s at 100k (bench/results/suggest_scale.md)
@@ -96,8 +100,9 @@ def _faiss_index(base: np.ndarray, k: int, backend: str, seed: int) -> Any:
         index = faiss.IndexFlatL2(d)
     elif backend == "hnsw":
         # M 16, efConstruction 40: 1M x 43 built in under 30 s on 2 cores at recall ~0.98
-        index = faiss.IndexHNSWFlat(d, HNSW_M_LOW if d <= HNSW_HIGH_DIM else HNSW_M_HIGH)
-        index.hnsw.efConstruction = 40
+        low = d <= HNSW_HIGH_DIM
+        index = faiss.IndexHNSWFlat(d, HNSW_M_LOW if low else HNSW_M_HIGH)
+        index.hnsw.efConstruction = HNSW_EF_CONSTRUCTION_LOW if low else HNSW_EF_CONSTRUCTION_HIGH
         index.hnsw.efSearch = max(48, k + 16)
     else:  # ivf
         nlist = ivf_nlist(n)
@@ -147,6 +152,99 @@ def _torch_search(
     return out_d, out_i
 
 
+class NeighbourIndex:
+    """A search index of one base, built once and queried any number of times (the fit's
+    leave-one-out search and its validation queries share the base of each theta).
+
+    ``n_queries``: how many query rows the searches will ask in all, for ``auto``'s choice
+    between the exact flat search (up to FLAT_WORK query-base pairs x dimensions) and HNSW.
+    """
+
+    def __init__(
+        self,
+        base: np.ndarray,
+        k: int,
+        n_queries: int,
+        backend: Backend = "auto",
+        device: str = "cpu",
+        seed: int = 0,
+    ) -> None:
+        if backend not in BACKENDS:
+            raise InputError("neighbours", f"unknown backend {backend!r}", f"use one of {BACKENDS}")
+        self.base = np.ascontiguousarray(base, dtype=np.float32)
+        self.device, self.seed = device, seed
+        n, d = self.base.shape
+        chosen: str = backend
+        if backend == "auto":
+            exact_cpu = "flat" if n * n_queries * d <= FLAT_WORK else "hnsw"
+            chosen = "torch" if device.startswith("cuda") else exact_cpu
+        self.backend = chosen
+        self._index: Any = None
+        if chosen != "torch":
+            with faiss_threads():
+                self._index = _faiss_index(self.base, k, chosen, seed)
+
+    def search(
+        self,
+        k: int,
+        queries: np.ndarray | None = None,
+        query_rows: np.ndarray | None = None,
+        query_block: int | None = None,
+        recall_sample: int = 0,
+    ) -> SearchResult:
+        """The k nearest base points of each query (of each base point, self excluded, if
+        no queries); ``query_rows``, ``query_block`` and ``recall_sample`` as for
+        :func:`knn`."""
+        base32 = self.base
+        self_search = queries is None
+        own = np.arange(base32.shape[0]) if query_rows is None else np.asarray(query_rows)
+        if queries is None:
+            source: np.ndarray = base32
+            rows: np.ndarray | None = None if query_rows is None else own
+        else:
+            source = queries
+            rows = None if query_rows is None else np.asarray(query_rows)
+        m = source.shape[0] if rows is None else rows.size
+
+        def take(pos: slice | np.ndarray) -> np.ndarray:
+            """The query rows at positions ``pos`` of the query set, float32, C-contiguous."""
+            part = source[pos] if rows is None else source[rows[pos]]
+            return np.ascontiguousarray(part, dtype=np.float32)
+
+        n = base32.shape[0]
+        k_ask = k + 1 if self_search else k
+        if k_ask > n:
+            raise InputError("k", f"k={k} needs {k_ask} base points but there are {n}", "lower k")
+        step = m if self_search or query_block is None else max(1, int(query_block))
+        blocks = [(a, min(m, a + step)) for a in range(0, m, step)] or [(0, 0)]
+        with faiss_threads():
+
+            def search(a: int, b: int) -> tuple[np.ndarray, np.ndarray]:
+                if self._index is None:
+                    return _torch_search(base32, take(slice(a, b)), k_ask, self.device)
+                return _faiss_query(self._index, base32, take(slice(a, b)), k_ask)
+
+            if len(blocks) == 1:  # no second (m, k) copy: the 1M graph search's is 400 MB
+                dist, idx = search(*blocks[0])
+            else:
+                dist = np.empty((m, k_ask), dtype=np.float32)
+                idx = np.empty((m, k_ask), dtype=np.int64)
+                for a, b in blocks:
+                    dist[a:b], idx[a:b] = search(a, b)
+        if self_search:
+            idx, dist = _drop_self(idx, dist, own, k)
+        recall = None
+        if recall_sample > 0 and self.backend in {"hnsw", "ivf"}:
+            rng = make_rng(self.seed)
+            sample = np.sort(rng.choice(m, min(recall_sample, m), replace=False))
+            exact_d, exact_i = _faiss_search(base32, take(sample), k_ask, "flat", self.seed)
+            if self_search:
+                exact_i, exact_d = _drop_self(exact_i, exact_d, own[sample], k)
+            hits = [len(np.intersect1d(a, b)) for a, b in zip(idx[sample], exact_i, strict=True)]
+            recall = float(np.sum(hits) / (len(sample) * k))
+        return SearchResult(indices=idx, distances=dist, backend=self.backend, recall=recall)
+
+
 def knn(
     base: np.ndarray,
     k: int,
@@ -178,56 +276,11 @@ def knn(
     """
     if backend not in BACKENDS:
         raise InputError("neighbours", f"unknown backend {backend!r}", f"use one of {BACKENDS}")
-    base32 = np.ascontiguousarray(base, dtype=np.float32)
-    self_search = queries is None
-    own = np.arange(base32.shape[0]) if query_rows is None else np.asarray(query_rows)
-    if queries is None:
-        source: np.ndarray = base32
-        rows: np.ndarray | None = None if query_rows is None else own
-    else:
-        source = queries
-        rows = None if query_rows is None else np.asarray(query_rows)
-    m = source.shape[0] if rows is None else rows.size
-
-    def take(pos: slice | np.ndarray) -> np.ndarray:
-        """The query rows at positions ``pos`` of the query set, float32, C-contiguous."""
-        part = source[pos] if rows is None else source[rows[pos]]
-        return np.ascontiguousarray(part, dtype=np.float32)
-
-    n = base32.shape[0]
-    k_ask = k + 1 if self_search else k
+    n = np.shape(base)[0]
+    source = base if queries is None else queries
+    m = np.shape(source)[0] if query_rows is None else np.asarray(query_rows).size
+    k_ask = k + 1 if queries is None else k
     if k_ask > n:
         raise InputError("k", f"k={k} needs {k_ask} base points but there are {n}", "lower k")
-    chosen: str = backend
-    if backend == "auto":
-        exact_cpu = "flat" if n * m * base32.shape[1] <= FLAT_WORK else "hnsw"
-        chosen = "torch" if device.startswith("cuda") else exact_cpu
-    step = m if self_search or query_block is None else max(1, int(query_block))
-    blocks = [(a, min(m, a + step)) for a in range(0, m, step)] or [(0, 0)]
-    with faiss_threads():
-        index = None if chosen == "torch" else _faiss_index(base32, k_ask, chosen, seed)
-
-        def search(a: int, b: int) -> tuple[np.ndarray, np.ndarray]:
-            if index is None:
-                return _torch_search(base32, take(slice(a, b)), k_ask, device)
-            return _faiss_query(index, base32, take(slice(a, b)), k_ask)
-
-        if len(blocks) == 1:  # no second (m, k) copy: the 1M graph search's is 400 MB
-            dist, idx = search(*blocks[0])
-        else:
-            dist = np.empty((m, k_ask), dtype=np.float32)
-            idx = np.empty((m, k_ask), dtype=np.int64)
-            for a, b in blocks:
-                dist[a:b], idx[a:b] = search(a, b)
-    if self_search:
-        idx, dist = _drop_self(idx, dist, own, k)
-    recall = None
-    if recall_sample > 0 and chosen in {"hnsw", "ivf"}:
-        rng = make_rng(seed)
-        sample = np.sort(rng.choice(m, min(recall_sample, m), replace=False))
-        exact_d, exact_i = _faiss_search(base32, take(sample), k_ask, "flat", seed)
-        if self_search:
-            exact_i, exact_d = _drop_self(exact_i, exact_d, own[sample], k)
-        hits = [len(np.intersect1d(a, b)) for a, b in zip(idx[sample], exact_i, strict=True)]
-        recall = float(np.sum(hits) / (len(sample) * k))
-    return SearchResult(indices=idx, distances=dist, backend=chosen, recall=recall)
+    index = NeighbourIndex(base, k_ask, m, backend, device, seed)
+    return index.search(k, queries, query_rows, query_block, recall_sample)
