@@ -31,7 +31,7 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from common import DATA, cpu_model, study_dataset
+from common import DATA, code_version, cpu_model, study_dataset
 from default_selection import save_candidates
 from runner import CsvTable, run_jobs
 
@@ -216,8 +216,11 @@ DEFAULT_COLS = (
     "selection",
     "seconds",
     "machine",
+    "code",
 )
 DEFAULT_TABLE = CsvTable(CSV_DEFAULT, DEFAULT_COLS)
+#: the ``code`` of the default's rows made before that column
+EARLIER_CODE = "before session 12"
 
 
 # ----------------------------------------------------------------------------------------
@@ -311,6 +314,7 @@ def run_job(job: Job, transitions: int) -> Result:
             "selection": getattr(model, "selection", ""),
             "seconds": round(result.seconds, 3),
             "machine": cpu_model(),
+            "code": code_version(),
         }
     _save_predictions(job, result)
     intervals = None
@@ -391,28 +395,31 @@ def run(todo: list[Job], transitions: int, workers: int) -> None:
     run_jobs(todo, work, done, workers, initializer=_init_worker)
 
 
-def drop_stale_default(ratios: Iterable[float]) -> int:
+def drop_stale_default(ratios: Iterable[float], other_code: bool = False) -> int:
     """Drop the default's rows at ``ratios`` made with another choice rule than the package's
-    (rows before the ``selection`` column used ``argmin``) from the main, default and interval
-    tables, so the grid makes them again; a rerun of an interrupted study keeps the new ones.
-    Returns how many runs were dropped."""
+    (rows before the ``selection`` column used ``argmin``), and with ``other_code`` those made
+    by other code than this checkout's (the ``code`` column), from the main, default and
+    interval tables, so the grid makes them again; a rerun of an interrupted study keeps the
+    new ones. Returns how many runs were dropped."""
     from rewardprop.ensemble import StackedRewards
 
     rule = StackedRewards().selection
+    code = code_version()
     wanted = {f"{float(q):g}" for q in ratios}
 
     def run_key(r: dict[str, Any]) -> tuple[str, str, int]:
         return (str(r["task"]), f"{float(r['label_ratio']):g}", int(r["seed"]))
 
-    held = DEFAULT_TABLE.read()
-    stale = {
-        run_key(r)
-        for r in held
-        if (r.get("selection") or "argmin") != rule and run_key(r)[1] in wanted
-    }
+    def old(r: dict[str, Any]) -> bool:
+        made_by = r.get("code") or EARLIER_CODE
+        return (r.get("selection") or "argmin") != rule or (other_code and made_by != code)
+
+    held = [{**r, "code": r.get("code") or EARLIER_CODE} for r in DEFAULT_TABLE.read()]
+    stale = {run_key(r) for r in held if old(r) and run_key(r)[1] in wanted}
+    # rewritten in any case: a table from before the code column gains it in its header
+    DEFAULT_TABLE.rewrite(r for r in held if run_key(r) not in stale)
     if not stale:
         return 0
-    DEFAULT_TABLE.rewrite(r for r in held if run_key(r) not in stale)
     MAIN_TABLE.rewrite(
         r for r in MAIN_TABLE.read() if not (r["method"] == DEFAULT and run_key(r) in stale)
     )
@@ -440,15 +447,20 @@ def main() -> None:
     ap.add_argument("--transitions", type=int, default=TRANSITIONS)
     ap.add_argument("--workers", type=int, default=2)
     ap.add_argument("--markdown-only", action="store_true")
+    ap.add_argument(
+        "--redo-default",
+        action="store_true",
+        help="make the default's rows at --ratios again unless this commit made them",
+    )
     args = ap.parse_args()
     RESULTS.mkdir(exist_ok=True)
     if not args.markdown_only:
         for t in args.tasks:  # generate the datasets once, before the workers fork
             study_dataset(t, args.transitions)
         if "grid" in args.jobs and DEFAULT in args.methods:
-            dropped = drop_stale_default(args.ratios)
+            dropped = drop_stale_default(args.ratios, args.redo_default)
             if dropped:
-                print(f"{dropped} runs of the default made with another choice rule: redone")
+                print(f"{dropped} runs of the default made with another rule or code: redone")
         seen = MAIN_TABLE.finished_keys() | OPTIONS_TABLE.finished_keys()
         todo = []
         for kind in args.jobs:

@@ -12,7 +12,7 @@ from typing import Any
 
 import numpy as np
 
-from common import machine_facts, markdown_table
+from common import machines_line, markdown_table
 from scale import COLUMNS, TASK
 
 #: the hard-data targets (issue 13): columns that all vary
@@ -95,7 +95,7 @@ def write_report(rows: list[dict[str, Any]], args: argparse.Namespace, out: Path
             f"--threads {args.threads}` (rows of other sizes are kept from earlier runs)."
         ),
         "",
-        f"Machine: {machine_facts(args.threads)}. Data from `make-dataset`, 10 % labels, one "
+        f"{machines_line(rows)} Data from `make-dataset`, 10 % labels, one "
         "process per row: Meta-World drawer-open-v3 (scripted-expert mixture, 39 + 4 columns "
         "of which 17 vary: the easy case) and data whose columns all vary (`columns`: the "
         "dataset's, `varying_columns`: those the graph uses).",
@@ -241,6 +241,23 @@ HISTORY = [
     "IVF-Flat with sqrt(Z) lists needed nprobe 32 for recall 0.983 (25.5 s against HNSW's "
     "19.2 s at 0.979), HNSW M 24 0.962 in 16.7 s, efConstruction 20 0.947 in 13.5 s, 8-bit "
     "scalar quantisation 0.956 in 17.3 s, fp16 0.978 in 16.5 s (two other jobs beside each).",
+    "",
+    "Session 12 (AMD EPYC, nothing else running; the rows with `code` 52091b0): `.venv/bin/python "
+    "bench/scale.py --task dmc/humanoid-run --sizes 10000 100000 1000000 --exact-max 0`. Measured "
+    "first, stopping the 1M fit after it learned theta: the fit's 96 s were 3 HNSW searches of the"
+    " training points (21 s), 145 leave-one-out evaluations (44 s: the (20k, 32, 87) distances, "
+    "450 MB in float64, were over the 256 MB cache limit and recomputed each time) and 4 "
+    "validation predictions (29 s, each building its own HNSW index of the same 80k points). Three"
+    " changes: the distances cached in float32 beyond 64 MB (evaluations 44 s to 6-8 s; 100k fit "
+    "11.3 s to 6.9 s), one index per theta shared by a round's validation and the next round's "
+    "search (7 builds to 5), and HNSW in more than 32 dimensions at M 24 / efConstruction 20 "
+    "instead of 32 / 40 (100k points: 16.5 s to 7.5-11 s, recall 0.980 to 0.94, MSE 4.78e-6 both)."
+    " 100k: 32-35 s to 20.4 s; 1M: 232.8 s (fit 96 s to 32 s, HNSW 153 s; the same code's first "
+    "run took 266.9 s), MSE 7.29e-7 against 7.46e-7. Tried and not kept at 1M on the theta-scaled "
+    "points: IVF-Flat nlist 4,000, nprobe 32 (188 s, recall 0.949; nprobe 64 329 s, 0.984), and a "
+    "cell-blocked exact search (k-means cells, each cell's points against the union of the cells "
+    "its points probe, one BLAS product and FAISS's k-selection per cell: nprobe 5 130 s at 0.928,"
+    " nprobe 16 213 s at 0.984; at 100k no faster than HNSW).",
     "",
     "HNSW settings on the same 1M points (`bench/results/neighbour_search.md`): M 16, "
     "efConstruction 40, efSearch 49 builds and searches in 39 s at recall 0.990; M 12 / 32 / 40 "
