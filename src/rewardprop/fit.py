@@ -240,10 +240,12 @@ def fit_linear(
             t0 = time.perf_counter()
             if len(indexes) >= 2:
                 del indexes[next(iter(indexes))]
+            # flat or HNSW as each of the two searches would choose on its own (their sum
+            # had put drawer-open 1M's exact searches of 80k points on HNSW: MSE +4 %)
             indexes[key] = NeighbourIndex(
                 scale_columns(X_train, th, layout.owner),
                 n_cand + 1,
-                queries.size + n_val,
+                max(queries.size, n_val),
                 backend=backend,
                 device=device,
                 seed=seed,
