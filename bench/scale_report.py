@@ -185,6 +185,15 @@ def targets(rows: list[dict[str, Any]]) -> list[str]:
 HISTORY = [
     "## What each change bought (1M row)",
     "",
+    "Session 12 made the drawer-open 100k and 1M rows again on the AMD EPYC "
+    "(`.venv/bin/python bench/scale.py --sizes 100000 1000000 --exact-max 0`, code dea3e5a): "
+    "1M in 101.2 s (an earlier run of the session's code 76.1 s) at 3.31 GiB. The code of "
+    "session 11 (d88d55c) on the same machine and input: 81.5 s at 3.28 GiB, MSE 0.0136 "
+    "against 0.0128 now. So the 3 GiB line is missed on this machine by the code before "
+    "this session as well; the Xeon's rows below measured 2.68 GiB. The 1M fit's "
+    "leave-one-out distances are float32 now, which moves its theta at rounding level: "
+    "the MSE went 0.0136 to 0.0128 (and the GMRES iterations 108 to 254).",
+    "",
     "All rows: `.venv/bin/python bench/scale.py --sizes 10000 20000 40000 100000 1000000 "
     "--exact-max 10000`; the 1M row again after the last change with `--sizes 1000000 "
     "--exact-max 0`.",
