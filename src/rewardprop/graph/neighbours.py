@@ -156,8 +156,10 @@ class NeighbourIndex:
     """A search index of one base, built once and queried any number of times (the fit's
     leave-one-out search and its validation queries share the base of each theta).
 
-    ``n_queries``: how many query rows the searches will ask in all, for ``auto``'s choice
-    between the exact flat search (up to FLAT_WORK query-base pairs x dimensions) and HNSW.
+    ``n_queries``: the query rows of the largest search it will answer, for ``auto``'s
+    choice between the exact flat search (up to FLAT_WORK query-base pairs x dimensions per
+    search: a flat index costs nothing to build, so each search is weighed on its own) and
+    HNSW.
     """
 
     def __init__(
