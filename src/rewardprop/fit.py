@@ -151,9 +151,9 @@ class LeaveOneOut:
             self.X[self.queries[sl]], self.X, self.neighbours[sl], self.starts, self.p
         )
 
-    def rho_sq(self, i: int) -> F64:
-        """Block i's factor distances: cached, or computed now (one block in memory at a
-        time beyond CACHE_BYTES)."""
+    def rho_sq(self, i: int) -> np.ndarray:
+        """Block i's factor distances: cached (float32 beyond FLOAT64_CACHE_BYTES), or computed
+        now in float64 (one block in memory at a time beyond CACHE_BYTES)."""
         return self.cache[i] if self.cache is not None else self._rho_sq(self.chunks[i])
 
     def loss_grad(self, log_theta: F64) -> tuple[float, F64]:

@@ -276,13 +276,8 @@ def knn(
         ``hnsw``, ``ivf`` or ``torch``
     recall_sample : if > 0 and the backend is approximate, measure recall@k on that many queries
     """
-    if backend not in BACKENDS:
-        raise InputError("neighbours", f"unknown backend {backend!r}", f"use one of {BACKENDS}")
-    n = np.shape(base)[0]
     source = base if queries is None else queries
     m = np.shape(source)[0] if query_rows is None else np.asarray(query_rows).size
-    k_ask = k + 1 if queries is None else k
-    if k_ask > n:
-        raise InputError("k", f"k={k} needs {k_ask} base points but there are {n}", "lower k")
-    index = NeighbourIndex(base, k_ask, m, backend, device, seed)
+    # the index checks the backend, its search checks k against the base
+    index = NeighbourIndex(base, k + 1 if queries is None else k, m, backend, device, seed)
     return index.search(k, queries, query_rows, query_block, recall_sample)
