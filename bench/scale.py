@@ -52,7 +52,8 @@ def find_pool(task: str, size: int) -> Path:
     """The smallest existing pool of ``task`` with at least ``size`` transitions, else the
     path of a new one."""
     if task == TASK:
-        return pool_path()
+        chunks = pool_chunks(size)
+        return pool_path() if chunks <= 1 else big_pool_path(chunks)
     steps = episode_steps(task)
     found = sorted(
         (int(p.stem.rsplit("_", 1)[1].removesuffix("ep")), p)
@@ -64,11 +65,76 @@ def find_pool(task: str, size: int) -> Path:
     return pool_path(task, pool_episodes(task, size))
 
 
+def pool_chunks(size: int) -> int:
+    """Pools of 2,000 drawer-open episodes needed for ``size`` transitions."""
+    return -(-size // (POOL_EPISODES * episode_steps(TASK)))
+
+
+def big_pool_path(chunks: int) -> Path:
+    """drawer-open's pool beyond 1M: ``chunks`` pools of 2,000 episodes, seeds 0, 1, ..."""
+    return HERE / "data" / f"scale_pool_{chunks * POOL_EPISODES}ep.npz"
+
+
+def chunk_path(seed: int) -> Path:
+    """Chunk ``seed`` of a big drawer-open pool; chunk 0 is the committed rows' 1M pool."""
+    if seed == 0:
+        return pool_path()
+    return HERE / "data" / "scale_chunks" / f"drawer-open-v3_{POOL_EPISODES}ep_seed{seed}.npz"
+
+
+def make_chunks(chunks: int) -> None:
+    """Generate the missing chunks ``0 .. chunks-1`` of drawer-open's big pool, resumably:
+    each chunk is written atomically when done, and a chunk another process is making (its
+    ``.lock`` exists) is skipped, so two processes can share the work on two cores."""
+    from rewardprop.data.io import write_dataset
+    from rewardprop.envs import make_dataset
+
+    for seed in range(chunks):
+        path = chunk_path(seed)
+        lock = path.with_suffix(".lock")
+        if path.exists():
+            continue
+        path.parent.mkdir(parents=True, exist_ok=True)
+        try:
+            lock.touch(exist_ok=False)
+        except FileExistsError:
+            continue
+        try:
+            t0 = time.perf_counter()
+            write_dataset(make_dataset(TASK, POOL_EPISODES, seed=seed), path)
+            print(f"chunk {seed}: {time.perf_counter() - t0:.0f} s", flush=True)
+        finally:
+            lock.unlink()
+
+
+def join_chunks(chunks: int) -> Path:
+    """The big pool: its chunks one after another (episodes stay whole)."""
+    from dataclasses import replace
+
+    from rewardprop.data.io import read_dataset, write_dataset
+
+    path = big_pool_path(chunks)
+    if path.exists():
+        return path
+    missing = [s for s in range(chunks) if not chunk_path(s).exists()]
+    if missing:
+        raise SystemExit(f"chunks {missing} of {path.name} are missing: run --pool-only")
+    parts = [read_dataset(chunk_path(s)) for s in range(chunks)]
+    fields = ("observations", "actions", "rewards", "terminals", "timeouts", "next_observations")
+    joined = {f: np.concatenate([np.asarray(getattr(p, f)) for p in parts]) for f in fields}
+    write_dataset(replace(parts[0], **joined, labelled=None, extras={}, layouts={}), path)
+    return path
+
+
 def make_pool(task: str = TASK, size: int = 1_000_000) -> Path:
     from rewardprop.data.io import write_dataset
     from rewardprop.envs import make_dataset
 
     path = find_pool(task, size)
+    if task == TASK and path != pool_path():
+        chunks = pool_chunks(size)
+        make_chunks(chunks)
+        return join_chunks(chunks)
     if not path.exists():
         path.parent.mkdir(exist_ok=True)
         t0 = time.perf_counter()
@@ -183,6 +249,11 @@ def main() -> None:
     ap.add_argument("--exact-max", type=int, default=20_000)
     ap.add_argument("--task", default=TASK, help="a make-dataset task id")
     ap.add_argument("--threads", type=int, default=1)
+    ap.add_argument(
+        "--pool-only",
+        action="store_true",
+        help="only generate the pool (drawer-open beyond 1M: run twice to use two cores)",
+    )
     ap.add_argument("--one", nargs=2, metavar=("Z", "MODE"), help=argparse.SUPPRESS)
     ap.add_argument("--report-only", action="store_true", help="rewrite md/png from the CSV")
     args = ap.parse_args()
@@ -196,7 +267,12 @@ def main() -> None:
         row = run_one(args.task, int(args.one[0]), args.one[1], args.threads, work)
         emit_result(row)
         return
+    if args.pool_only and args.task == TASK and pool_chunks(max(args.sizes)) > 1:
+        make_chunks(pool_chunks(max(args.sizes)))
+        return
     make_pool(args.task, max(args.sizes))
+    if args.pool_only:
+        return
     out = HERE / "results"
     # rows of other tasks and sizes are kept, so sizes can be (re)run one by one
     table = results_table(out / "scale.csv")

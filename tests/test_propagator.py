@@ -286,6 +286,49 @@ def test_split_rows_equals_fancy_indexing() -> None:
     np.testing.assert_allclose(b, W[keep][:, ~keep] @ values[~keep])
 
 
+def test_free_system_applies_i_minus_the_free_block_without_forming_it() -> None:
+    from rewardprop.solve import FreeSystem
+
+    g = np.random.default_rng(3)
+    W = sp.random(80, 80, density=0.15, random_state=2, format="csr")
+    free = g.random(80) < 0.7
+    A = FreeSystem(W, free)
+    x = g.normal(size=int(free.sum()))
+    dense = np.eye(free.sum()) - W.toarray()[free][:, free]
+    np.testing.assert_allclose(A @ x, dense @ x, rtol=1e-12)
+    np.testing.assert_allclose(A.matrix().toarray(), dense, rtol=1e-12)
+
+
+def test_gmres_restart_shrinks_to_the_basis_budget() -> None:
+    from rewardprop.solve import GMRES_RESTART, KRYLOV_BYTES, MIN_RESTART, gmres_restart
+
+    assert gmres_restart(10_000) == GMRES_RESTART
+    m = 10_000_000
+    assert (gmres_restart(m) + 1) * 8 * m <= KRYLOV_BYTES
+    assert gmres_restart(10**12) == MIN_RESTART
+
+
+def test_graph_built_in_blocks_equals_one_block_and_weights_in_place_equal_a_copy() -> None:
+    from rewardprop.graph.edges import edge_weights
+
+    t, _ = smooth_dataset(n=500, seed=4, label_ratio=0.3)
+    m = RewardPropagator(k=8, validation_fraction=0.0, neighbours="flat").fit(t)
+    X = m.features_
+    one = m.edge_model_.graph_edges(X, n_nearest=5)
+    blocked = m.edge_model_.graph_edges(X, n_nearest=5, block=37)
+    np.testing.assert_array_equal(blocked.energies, one.energies)
+    np.testing.assert_array_equal(blocked.neighbours, one.neighbours)
+    np.testing.assert_array_equal(blocked.nearest, one.nearest)
+    assert one.neighbours.dtype == np.int32 and one.nearest.shape == (500, 5)
+    copied = edge_weights(one.energies, one.neighbours)
+    e = one.energies.copy()
+    in_place = edge_weights(e, one.neighbours, inplace=True)
+    assert np.shares_memory(in_place.data, e)
+    np.testing.assert_array_equal(in_place.toarray(), copied.toarray())
+    np.testing.assert_allclose(np.asarray(copied.sum(axis=1)).ravel(), 1.0)
+    assert (m.graph_ != copied).nnz == 0
+
+
 def test_whole_fit_is_permutation_equivariant_on_well_posed_data() -> None:
     t, _ = smooth_dataset(n=800, seed=12, label_ratio=0.3)
     perm = np.random.default_rng(0).permutation(800)

@@ -428,7 +428,7 @@ SCALE_SEARCH_TOL = 1e-5
 
 def search_scale(
     energies: F64,
-    neighbours: I64,
+    neighbours: npt.NDArray[np.integer[Any]],
     lab: npt.NDArray[np.bool_],
     val_idx: I64,
     rewards: F64,
@@ -455,7 +455,7 @@ def search_scale(
         with warnings.catch_warnings():
             # unreachable nodes at a candidate scale are counted in the history instead
             warnings.simplefilter("ignore", DegenerateInputWarning)
-            res = solve(edge_weights(energies * c, neighbours), mask, c)
+            res = solve(edge_weights(energies * c, neighbours, inplace=True), mask, c)
         mse = float(np.mean((res.values[val_idx] - rewards[val_idx]) ** 2))
         history.append({"scale": c, "val_mse": mse, "n_unreachable": res.n_unreachable})
         # once c = 1 (the fit's own scale) leads, a larger c must beat it by 1 % (noise)

@@ -403,13 +403,20 @@ class RewardPropagator(Estimator):
                 graph: SparseGraph | DenseGraph = DenseGraph(dense_weights(model, X))
             else:
                 with self._stage("neighbours"):
-                    e, nb, res = model.graph_edges(X, episode_ids if self.episode_edges else None)
-                self.diagnostics_["neighbour_backend"] = res.backend
-                self.diagnostics_["neighbour_recall"] = res.recall
-                nearest = np.ascontiguousarray(res.indices[:, :NEAREST_KEPT], dtype=np.int32)
-                del res  # the search's k columns of indices and distances: 12 bytes per edge
-                parts = (e, nb)
-                graph = self._sparse(edge_weights(e, nb))
+                    edges = model.graph_edges(
+                        X, episode_ids if self.episode_edges else None, n_nearest=NEAREST_KEPT
+                    )
+                self.diagnostics_["neighbour_backend"] = edges.backend
+                self.diagnostics_["neighbour_recall"] = edges.recall
+                nearest = edges.nearest
+                e, nb = edges.energies, edges.neighbours
+                del edges
+                # without a scale search the energies are not needed again: the softmax
+                # overwrites them and the graph holds their memory
+                keep = self.scale_search and held.n_val > 0
+                parts = (e, nb) if keep else None
+                graph = self._sparse(edge_weights(e, nb, inplace=not keep))
+                del e, nb
         scale, searched = 1.0, False  # whether fold 0 chose the scale (it then leaves the estimate)
         if self.scale_search and held.n_val and parts is not None:
             searched = True
@@ -427,7 +434,7 @@ class RewardPropagator(Estimator):
             self.diagnostics_["scale_search"] = history
             if scale != 1.0:
                 model = model.scaled(scale)
-                graph = self._sparse(edge_weights(parts[0] * scale, parts[1]))
+                graph = self._sparse(edge_weights(parts[0] * scale, parts[1], inplace=True))
                 if fit is not None:
                     fit = replace(fit, theta=model.theta, energy=model.energy)
         self.diagnostics_["scale"] = scale

@@ -48,6 +48,48 @@ QUICK_AMG_ITER = 150
 #: near-disconnected small graphs of a few labels (condition numbers of 1e9)
 SMALL_DIRECT = 2_000
 GMRES_RESTART = 50
+#: bytes the GMRES basis (restart + 1 vectors of the unknowns) may take: 50 vectors up to
+#: 5M unknowns, fewer beyond (10M: 26, where 50 were 4 GB)
+KRYLOV_BYTES = 2 * 1024**3
+#: the shortest basis GMRES restarts with, whatever the budget
+MIN_RESTART = 20
+
+
+def gmres_restart(m: int) -> int:
+    """GMRES's restart length for ``m`` unknowns: GMRES_RESTART within KRYLOV_BYTES."""
+    return int(np.clip(KRYLOV_BYTES // (8 * max(m, 1)) - 1, MIN_RESTART, GMRES_RESTART))
+
+
+class FreeSystem(spla.LinearOperator):  # type: ignore[misc]
+    """``A = I - W_FF`` on the free nodes F, applied through the whole W: ``A x`` is
+    ``x - (W x_full)[F]`` with ``x_full`` zero off F. W's rows of the other nodes cost 10 %
+    more per product at 10 % labels, where the block ``W_FF`` and ``A`` as matrices were two
+    more copies of the graph (10M nodes: 7.5 GB). ``matrix()`` builds ``A`` for the solvers
+    that need its entries (the LU, the multigrid, torch)."""
+
+    def __init__(self, W: sp.csr_matrix, free: BoolArray) -> None:
+        self.W, self.free = W, free
+        self.rows = np.flatnonzero(free)
+        m = self.rows.size
+        super().__init__(np.dtype(np.float64), (m, m))
+        self._A: sp.csr_matrix | None = None
+
+    def off_diagonal(self, x: F64) -> F64:
+        """``W_FF x``."""
+        full = np.zeros(self.W.shape[0])
+        full[self.rows] = x
+        out: F64 = (self.W @ full)[self.rows]
+        return out
+
+    def _matvec(self, x: np.ndarray) -> F64:
+        x = np.asarray(x, dtype=np.float64).reshape(-1)
+        return x - self.off_diagonal(x)
+
+    def matrix(self) -> sp.csr_matrix:
+        if self._A is None:
+            W_ff, _ = split_rows(self.W, self.free, np.zeros(self.W.shape[0]))
+            self._A = (sp.identity(W_ff.shape[0], format="csr") - W_ff).tocsr()
+        return self._A
 
 
 @dataclass(frozen=True)
@@ -132,13 +174,11 @@ def split_rows(W: sp.csr_matrix, keep: BoolArray, values: F64) -> tuple[sp.csr_m
     return block, b
 
 
-def _fixed_point(
-    A_off: sp.csr_matrix, b: F64, x0: F64, tol: float, maxiter: int
-) -> tuple[F64, int]:
+def _fixed_point(A: FreeSystem, b: F64, x0: F64, tol: float, maxiter: int) -> tuple[F64, int]:
     x = x0
     bnorm = max(float(np.linalg.norm(b)), 1e-300)
     for it in range(1, maxiter + 1):
-        x_new = A_off @ x + b
+        x_new = A.off_diagonal(x) + b
         if np.linalg.norm(x_new - x) <= tol * bnorm:
             return x_new, it
         x = x_new
@@ -249,7 +289,7 @@ def amg_preconditioner(A: sp.csr_matrix) -> spla.LinearOperator:
 
 def _krylov(
     method: str,
-    A: sp.csr_matrix,
+    A: sp.csr_matrix | spla.LinearOperator,
     b: F64,
     x0: F64,
     tol: float,
@@ -257,6 +297,7 @@ def _krylov(
     M: spla.LinearOperator | None = None,
 ) -> tuple[F64, int]:
     count = [0]
+    restart = gmres_restart(b.shape[0])
 
     def cb(_: object) -> None:
         count[0] += 1
@@ -268,9 +309,9 @@ def _krylov(
             x0=x0,
             rtol=tol,
             atol=0.0,
-            restart=GMRES_RESTART,
+            restart=restart,
             # scipy counts restart cycles; maxiter bounds the inner iterations
-            maxiter=max(1, -(-maxiter // GMRES_RESTART)),
+            maxiter=max(1, -(-maxiter // restart)),
             M=M,
             callback=cb,
             callback_type="pr_norm",
@@ -346,8 +387,10 @@ def harmonic_solve(
     m = int(free.sum())
     if m == 0:
         return SolveResult(values, "none", 0, 0.0, n_unreach, n_comp, 0.0)
-    W_ff, b = split_rows(W, free, values)
-    A = (sp.identity(m, format="csr") - W_ff).tocsr()
+    A = FreeSystem(W, free)
+    fixed = np.where(free, 0.0, values)
+    b = (W @ fixed)[A.rows]  # W_FL R_L (and the unreachable nodes' fallback values)
+    del fixed
     order: list[str]
     remembered = _solved_by(W)
     if solver != "auto":
@@ -365,7 +408,7 @@ def harmonic_solve(
             order.append(fallback_solver)
     if x0 is None:
         # one propagation step from the mean given reward
-        x_start = W_ff @ np.full(m, float(r_l.mean())) + b
+        x_start = A.off_diagonal(np.full(m, float(r_l.mean()))) + b
     else:
         x_start = np.asarray(x0, dtype=np.float64)[free]
     bnorm = max(float(np.linalg.norm(b)), 1e-300)
@@ -378,7 +421,7 @@ def harmonic_solve(
             # splu, not spsolve: the same SuperLU factorisation (bit for bit), with its fill
             it = 1
             try:
-                lu = spla.splu(A.tocsc())
+                lu = spla.splu(A.matrix().tocsc())
             except RuntimeError:  # exactly singular: no answer here, as spsolve's NaNs said
                 x = np.full(m, np.nan)
             else:
@@ -388,11 +431,12 @@ def harmonic_solve(
             x, it = _krylov("gmres", A, b, x_start, tol, QUICK_GMRES_ITER)
         elif name in ("amg_gmres", "quick_amg"):
             limit = QUICK_AMG_ITER if name == "quick_amg" else maxiter
-            x, it = _krylov("gmres", A, b, x_start, tol, limit, M=amg_preconditioner(A))
+            M = amg_preconditioner(A.matrix())
+            x, it = _krylov("gmres", A.matrix(), b, x_start, tol, limit, M=M)
         elif name == "fixed_point":
-            x, it = _fixed_point(W_ff, b, x_start, tol, maxiter)
+            x, it = _fixed_point(A, b, x_start, tol, maxiter)
         elif name == "torch_gmres":
-            x, it = _torch_gmres(A, b, x_start, tol, maxiter, device)
+            x, it = _torch_gmres(A.matrix(), b, x_start, tol, maxiter, device)
         else:
             x, it = _krylov(name, A, b, x_start, tol, maxiter)
         res = float(np.linalg.norm(b - A @ x) / bnorm) if np.all(np.isfinite(x)) else np.inf

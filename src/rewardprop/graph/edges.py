@@ -106,14 +106,24 @@ class ScaledEnergy:
         return out
 
 
-def edge_weights(e: F64, nb: npt.NDArray[np.int64]) -> sp.csr_matrix:
-    """Row-softmax of ``-e`` over each node's candidates as a CSR matrix."""
+def edge_weights(e: F64, nb: npt.NDArray[np.integer[Any]], inplace: bool = False) -> sp.csr_matrix:
+    """Row-softmax of ``-e`` over each node's candidates as a CSR matrix.
+
+    ``inplace``: the softmax overwrites ``e`` and the matrix holds ``e`` and ``nb`` (int32)
+    as its data and indices, so the graph costs no memory beyond its candidates' (10M nodes
+    x 32 edges: 3.8 GB, where copies of them had needed three times that)."""
     Z, k = e.shape
-    w = softmax_neg(e)
-    # straight to CSR (k entries per row, no COO copy): 12 bytes per edge at 1M nodes
+    w = e if inplace else e.copy()
+    for sl in row_chunks(Z, k, 1):  # the row minima and sums: one chunk's temporaries
+        part = w[sl]
+        part -= part.min(axis=1, keepdims=True)
+        np.negative(part, out=part)
+        np.exp(part, out=part)
+        part /= part.sum(axis=1, keepdims=True)
     index_dtype = np.int32 if Z < 2**31 else np.int64
     indptr = np.arange(0, Z * k + 1, k, dtype=index_dtype)
-    graph = sp.csr_matrix((w.ravel(), nb.ravel().astype(index_dtype), indptr), shape=(Z, Z))
+    indices = nb.reshape(-1).astype(index_dtype, copy=not inplace)
+    graph = sp.csr_matrix((w.reshape(-1), indices, indptr), shape=(Z, Z), copy=False)
     graph.eliminate_zeros()  # the episode candidates that were duplicates or missing
     graph.sort_indices()
     return graph

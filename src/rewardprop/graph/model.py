@@ -24,9 +24,36 @@ from rewardprop.graph.edges import (
 )
 from rewardprop.graph.features import FeatureLayout
 from rewardprop.graph.neighbours import NeighbourIndex, knn
+from rewardprop.seeding import make_rng
 
 F64 = npt.NDArray[np.float64]
 I64 = npt.NDArray[np.int64]
+#: nodes whose neighbours are searched at once when the graph is built: 262,144 x 33
+#: candidates' int64 indices and float32 distances are 100 MB; every graph up to that size
+#: is searched in one block
+GRAPH_BLOCK = 2**18
+#: queries on which an approximate search's recall against the exact search is measured
+RECALL_SAMPLE = 1000
+
+
+@dataclass(frozen=True)
+class GraphEdges:
+    """The sparse graph's candidate edges before the softmax.
+
+    Attributes
+    ----------
+    energies : (Z, k) float64, f_theta of each node's edges
+    neighbours : (Z, k) int32 (int64 beyond 2**31 nodes; int64 with episode edges)
+    nearest : (Z, m) int32, each node's m nearest nodes in the search space, nearest first
+    backend : the neighbour search that answered
+    recall : its recall@k against the exact search on a sample (None when exact)
+    """
+
+    energies: F64
+    neighbours: npt.NDArray[np.integer[Any]]
+    nearest: npt.NDArray[np.int32]
+    backend: str
+    recall: float | None
 
 
 def scale_columns(X: np.ndarray, theta: F64, owner: I64) -> npt.NDArray[np.float32]:
@@ -80,26 +107,51 @@ class EdgeModel:
         return replace(self, theta=self.theta * c, energy=scaled_energy(self.energy, c))
 
     def graph_edges(
-        self, X: np.ndarray, episode_ids: np.ndarray | None = None
-    ) -> tuple[F64, I64, Any]:
+        self,
+        X: np.ndarray,
+        episode_ids: np.ndarray | None = None,
+        n_nearest: int = 0,
+        block: int = GRAPH_BLOCK,
+    ) -> GraphEdges:
         """Each node's k edge energies and neighbours (plus its episode neighbours when
-        ``episode_ids`` is given), and the neighbour search's result."""
+        ``episode_ids`` is given), from one index of the theta-scaled points searched
+        ``block`` nodes at a time: a block's (block, candidates) search result is the only
+        temporary, so the whole graph needs its (Z, k) energies and int32 neighbours (12
+        bytes per edge) where one search of all nodes held 24 more (10M nodes: 8 GB)."""
         Z = X.shape[0]
-        res = knn(
+        kc = min(self.n_candidates(self.k, Z - 1), Z - 1)
+        index = NeighbourIndex(
             scale_columns(X, self.theta, self.layout.owner),
-            min(self.n_candidates(self.k, Z - 1), Z - 1),
+            kc + 1,
+            Z,  # all blocks' queries weigh the choice of flat or HNSW, as one search did
             backend=self.backend,
             device=self.device,
             seed=self.seed,
-            recall_sample=1000,
         )
-        e = edge_energies(X, X, res.indices, self.layout.factor_starts, self.p, self.energy)
-        e, nb = top_k_by_energy(e, res.indices, self.k)
+        k = min(self.k, kc)
+        index_dtype = np.int32 if Z < 2**31 else np.int64
+        e = np.empty((Z, k), dtype=np.float64)
+        nb = np.empty((Z, k), dtype=index_dtype)
+        m = min(n_nearest, kc)
+        nearest = np.empty((Z, m), dtype=np.int32)
+        for a in range(0, Z, block):
+            sl = slice(a, min(Z, a + block))
+            res = index.search(kc, query_rows=np.arange(a, sl.stop))
+            starts = self.layout.factor_starts
+            eb = edge_energies(X[sl], X, res.indices, starts, self.p, self.energy)
+            e[sl], nb[sl] = top_k_by_energy(eb, res.indices, k)
+            nearest[sl] = res.indices[:, :m]
+            del res, eb
+        recall = None
+        if index.backend in {"hnsw", "ivf"}:
+            # HNSW answers each query on its own: the sample's rows are those of the graph
+            sample = np.sort(make_rng(self.seed).choice(Z, min(RECALL_SAMPLE, Z), replace=False))
+            recall = index.search(kc, query_rows=sample, recall_sample=sample.size).recall
         if episode_ids is not None:
             e, nb = with_episode_neighbours(
                 e, nb, episode_ids, X, self.layout.factor_starts, self.p, self.energy
             )
-        return e, nb, res
+        return GraphEdges(e, nb, nearest, index.backend, recall)
 
     def predict(
         self,
