@@ -505,3 +505,24 @@ def test_the_fit_does_not_search_again_for_a_theta_it_searched(
     # for its validation and the next round's search; the best round's is not built again
     assert len(bases) == len(set(bases)) == 5
     assert searches.count("fit") == 3 and searches.count("validation") == 4
+
+
+def test_reaching_nodes_follow_heavy_edges_to_a_target() -> None:
+    from scipy.sparse.csgraph import breadth_first_order
+
+    from rewardprop.solve import reaching_nodes
+
+    g = np.random.default_rng(5)
+    n = 300
+    W = sp.random(n, n, density=0.01, random_state=6, format="csr")
+    W.data[g.random(W.nnz) < 0.3] = 1e-9  # light edges: no path through them
+    targets = g.random(n) < 0.05
+    # oracle: one BFS per node along the heavy edges
+    heavy = sp.csr_matrix((W.data > 1e-6, W.indices.copy(), W.indptr.copy()), shape=W.shape)
+    heavy.eliminate_zeros()  # csgraph counts explicit zeros as edges
+    expect = np.array(
+        [targets[breadth_first_order(heavy, i, return_predecessors=False)].any() for i in range(n)]
+    )
+    got = reaching_nodes(W, targets)
+    np.testing.assert_array_equal(got, expect)
+    assert 0 < got.sum() < n

@@ -19,7 +19,7 @@ import numpy as np
 import numpy.typing as npt
 import scipy.sparse as sp
 import scipy.sparse.linalg as spla
-from scipy.sparse.csgraph import breadth_first_order, connected_components
+from scipy.sparse.csgraph import connected_components
 
 from rewardprop.errors import ConvergenceWarning, DegenerateInputWarning, InputError
 from rewardprop.seeding import NUMPY_RNG_LOCK
@@ -135,18 +135,47 @@ def reaching_nodes(W: sp.csr_matrix, targets: BoolArray, min_weight: float = EDG
 
     Edges lighter than that (exp underflow territory) are ignored: a set of nodes joined to
     the labels only through them makes ``I - W_UU`` numerically singular.
+
+    A breadth-first search from the targets along reversed edges, level by level: W's CSC
+    form lists each node's predecessors, so the reversed graph costs 5 bytes per edge (its
+    row indices and which edges are heavy), where a reversed CSR with a super-source and
+    scipy's search (which converts every graph to float64) took 25.
     """
     n = W.shape[0]
-    # reverse every edge and add a super-source pointing at the targets, then one BFS
-    coo = W.tocoo()
-    keep = coo.data > min_weight
-    rows = np.concatenate([coo.col[keep], np.full(int(targets.sum()), n)])
-    cols = np.concatenate([coo.row[keep], np.flatnonzero(targets)])
-    rev = sp.csr_matrix((np.ones(rows.shape[0], dtype=np.int8), (rows, cols)), shape=(n + 1, n + 1))
-    order = breadth_first_order(rev, n, directed=True, return_predecessors=False)
-    out = np.zeros(n + 1, dtype=bool)
-    out[order] = True
-    return out[:n]
+    W = W.tocsr()
+    heavy = sp.csr_matrix((W.data > min_weight, W.indices, W.indptr), shape=W.shape).tocsc()
+    reached = np.asarray(targets, dtype=bool).copy()
+    frontier = np.flatnonzero(reached)
+    while frontier.size:
+        found = np.zeros(n, dtype=bool)
+        for rows in _row_blocks(heavy.indptr, frontier):
+            pos = _positions(heavy.indptr, rows)
+            found[heavy.indices[pos[heavy.data[pos]]]] = True
+        found &= ~reached
+        reached |= found
+        frontier = np.flatnonzero(found)
+    return reached
+
+
+#: entries of a sparse matrix gathered at once by the row-wise passes over its arrays
+GATHER_ENTRIES = 8_000_000
+
+
+def _row_blocks(indptr: np.ndarray, rows: np.ndarray) -> list[np.ndarray]:
+    """``rows`` in consecutive runs of at most about GATHER_ENTRIES entries."""
+    lengths = np.diff(indptr)[rows]
+    ends = np.cumsum(lengths)
+    cuts = np.searchsorted(ends, np.arange(GATHER_ENTRIES, int(ends[-1]), GATHER_ENTRIES))
+    return np.split(rows, np.unique(cuts + 1)) if cuts.size else [rows]
+
+
+def _positions(indptr: np.ndarray, rows: np.ndarray) -> npt.NDArray[np.int64]:
+    """The positions in a CSR (CSC) matrix's arrays of the entries of ``rows`` (columns)."""
+    starts = indptr[rows].astype(np.int64)
+    lengths = (indptr[rows + 1] - indptr[rows]).astype(np.int64)
+    offsets = np.repeat(starts - np.r_[0, np.cumsum(lengths)[:-1]], lengths)
+    out: npt.NDArray[np.int64] = offsets + np.arange(int(lengths.sum()))
+    return out
 
 
 def split_rows(W: sp.csr_matrix, keep: BoolArray, values: F64) -> tuple[sp.csr_matrix, F64]:
@@ -158,9 +187,8 @@ def split_rows(W: sp.csr_matrix, keep: BoolArray, values: F64) -> tuple[sp.csr_m
     W = W.tocsr()
     rows = np.flatnonzero(keep)
     m = rows.size
-    starts, lengths = W.indptr[rows], np.diff(W.indptr)[rows]
-    offsets = np.repeat(starts - np.r_[0, np.cumsum(lengths)[:-1]], lengths)
-    pos = offsets + np.arange(int(lengths.sum()))
+    lengths = np.diff(W.indptr)[rows]
+    pos = _positions(W.indptr, rows)
     cols, vals = W.indices[pos], W.data[pos]
     row_of = np.repeat(np.arange(m), lengths)
     inside = keep[cols]
