@@ -37,7 +37,7 @@ def test_query_rows_match_the_full_self_search() -> None:
     np.testing.assert_array_equal(part.indices, full.indices[rows])
 
 
-@pytest.mark.parametrize("backend", ["hnsw", "ivf"])
+@pytest.mark.parametrize("backend", ["hnsw", "ivf", "nndescent"])
 def test_approximate_backends_report_high_recall(backend: str) -> None:
     x = data(4000)
     res = knn(x, 10, backend=backend, recall_sample=300)  # type: ignore[arg-type]
@@ -106,3 +106,37 @@ def test_blocked_queries_search_one_index(backend: str, monkeypatch: pytest.Monk
     assert len(built) == 1  # 6 blocks, one index
     np.testing.assert_array_equal(blocked.indices, whole.indices)
     np.testing.assert_array_equal(blocked.distances, whole.distances)
+
+
+def test_descent_answers_self_searches_from_its_graph_and_queries_go_to_hnsw() -> None:
+    from rewardprop.graph.neighbours import NeighbourIndex
+
+    x = data(3000)
+    index = NeighbourIndex(x, 11, 3000, backend="nndescent", self_only=True)
+    assert index.backend == "nndescent"
+    whole = index.search(10, recall_sample=300)
+    rows = np.arange(100, 400)
+    part = index.search(10, query_rows=rows)
+    np.testing.assert_array_equal(part.indices, whole.indices[rows])
+    assert whole.recall is not None and whole.recall > 0.95
+    assert np.mean(whole.indices[:, 0] == brute(x, 1)[:, 0]) > 0.97
+    with pytest.raises(ValueError, match="self-searches"):
+        index.search(5, queries=x[:10])
+    with pytest.raises(ValueError, match="self-searches"):
+        index.search(11)
+    assert NeighbourIndex(x, 10, 10, backend="nndescent").backend == "hnsw"
+    again = NeighbourIndex(x, 11, 3000, backend="nndescent", self_only=True).search(10)
+    np.testing.assert_array_equal(again.indices, whole.indices)  # seeded: the same graph
+
+
+def test_auto_builds_big_graphs_by_descent_and_answers_queries_by_hnsw(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    import rewardprop.graph.neighbours as nbrs
+
+    monkeypatch.setattr(nbrs, "FLAT_WORK", 1.0)
+    x = data(2000)
+    assert nbrs.NeighbourIndex(x, 6, 2000, self_only=True).backend == "nndescent"
+    assert nbrs.NeighbourIndex(x, 6, 2000).backend == "hnsw"
+    monkeypatch.setattr(nbrs, "NNDESCENT_MAX_NODES", 1999)
+    assert nbrs.NeighbourIndex(x, 6, 2000, self_only=True).backend == "hnsw"

@@ -127,6 +127,7 @@ class EdgeModel:
             backend=self.backend,
             device=self.device,
             seed=self.seed,
+            self_only=True,
         )
         k = min(self.k, kc)
         index_dtype = np.int32 if Z < 2**31 else np.int64
@@ -143,7 +144,7 @@ class EdgeModel:
             nearest[sl] = res.indices[:, :m]
             del res, eb
         recall = None
-        if index.backend in {"hnsw", "ivf"}:
+        if index.backend in {"hnsw", "ivf", "nndescent"}:
             # HNSW answers each query on its own: the sample's rows are those of the graph
             sample = np.sort(make_rng(self.seed).choice(Z, min(RECALL_SAMPLE, Z), replace=False))
             recall = index.search(kc, query_rows=sample, recall_sample=sample.size).recall

@@ -18,8 +18,8 @@ from rewardprop.errors import InputError
 from rewardprop.seeding import make_rng
 from rewardprop.threads import faiss_threads
 
-Backend = Literal["auto", "flat", "hnsw", "ivf", "torch"]
-BACKENDS = ("auto", "flat", "hnsw", "ivf", "torch")
+Backend = Literal["auto", "flat", "hnsw", "ivf", "nndescent", "torch"]
+BACKENDS = ("auto", "flat", "hnsw", "ivf", "nndescent", "torch")
 #: "auto" searches exactly (flat) while queries x base points x dimensions stay below this,
 #: HNSW beyond. A flat self-search costs Z^2 d: 100k points in 17 dimensions took 10 s on 2
 #: cores, in 88 dimensions (dm_control humanoid) 79 s, where HNSW took 23 s at recall 0.98
@@ -33,6 +33,13 @@ FLAT_WORK = 5e10
 #: 4.78e-6; bench/results/scale.md); M 16 / 20 0.92, M 8 / 16 0.65
 HNSW_M_LOW, HNSW_M_HIGH, HNSW_HIGH_DIM = 16, 24, 32
 HNSW_EF_CONSTRUCTION_LOW, HNSW_EF_CONSTRUCTION_HIGH = 40, 20
+#: "auto" builds the graph's own k-NN graph (a self-search of every node) by nearest-neighbour
+#: descent (pynndescent) where the exact search is too slow, up to this many nodes, and by
+#: HNSW beyond. On theta-scaled points, 2 cores: humanoid-run 1M x 88 in 70 s at recall
+#: 0.985, where HNSW took 153 s at 0.931; drawer-open 1M x 17 in 27.5 s at 1.000 (HNSW 38 s
+#: at 0.986); 100k x 88 in 5.0 s at 0.993 (HNSW 13.5 s at 0.940). It needs about 1 GB per
+#: million nodes while it runs, HNSW about 0.3 (bench/results/scale.md), so 10M nodes use HNSW
+NNDESCENT_MAX_NODES = 3_000_000
 #: nearest neighbours per node a fitted TRAIN keeps from its graph's search (``nearest_``),
 #: for ``suggest``'s graph strategy: 40 bytes per node, where a second search in 88
 #: dimensions cost 29 s at 100k (bench/results/suggest_scale.md)
@@ -133,6 +140,34 @@ def _faiss_query(
     return dist, idx.astype(np.int64)
 
 
+def _descent_graph(base: np.ndarray, k: int, seed: int) -> tuple[np.ndarray, np.ndarray]:
+    """Each point's ``k`` nearest points (itself included), nearest first, by
+    nearest-neighbour descent (pynndescent, on every core): int32 indices and float32
+    squared distances. Rows the descent left short are searched exactly."""
+    import pynndescent
+
+    from rewardprop.threads import usable_cores
+
+    graph = pynndescent.NNDescent(
+        base,
+        n_neighbors=k,
+        metric="sqeuclidean",
+        random_state=seed,
+        n_jobs=usable_cores(),
+        low_memory=True,
+        compressed=True,
+    )
+    idx, dist = graph.neighbor_graph
+    del graph
+    idx = np.ascontiguousarray(idx, dtype=np.int32)
+    dist = np.ascontiguousarray(dist, dtype=np.float32)
+    short = np.flatnonzero((idx < 0).any(axis=1))
+    if short.size:
+        d, i = _faiss_search(base, np.ascontiguousarray(base[short]), k, "flat", seed)
+        dist[short], idx[short] = d, i
+    return idx, dist
+
+
 def _torch_search(
     base: np.ndarray, queries: np.ndarray, k: int, device: str, chunk: int = 4096
 ) -> tuple[np.ndarray, np.ndarray]:
@@ -159,7 +194,9 @@ class NeighbourIndex:
     ``n_queries``: the query rows of the largest search it will answer, for ``auto``'s
     choice between the exact flat search (up to FLAT_WORK query-base pairs x dimensions per
     search: a flat index costs nothing to build, so each search is weighed on its own) and
-    HNSW.
+    HNSW. ``self_only``: it will answer self-searches only (the graph's), which ``auto``
+    answers by nearest-neighbour descent up to NNDESCENT_MAX_NODES: the whole k-NN graph
+    (``k`` neighbours, self included) is built at once and each search reads its rows.
     """
 
     def __init__(
@@ -170,6 +207,7 @@ class NeighbourIndex:
         backend: Backend = "auto",
         device: str = "cpu",
         seed: int = 0,
+        self_only: bool = False,
     ) -> None:
         if backend not in BACKENDS:
             raise InputError("neighbours", f"unknown backend {backend!r}", f"use one of {BACKENDS}")
@@ -179,10 +217,19 @@ class NeighbourIndex:
         chosen: str = backend
         if backend == "auto":
             exact_cpu = "flat" if n * n_queries * d <= FLAT_WORK else "hnsw"
+            if exact_cpu == "hnsw" and self_only and n <= NNDESCENT_MAX_NODES:
+                exact_cpu = "nndescent"
             chosen = "torch" if device.startswith("cuda") else exact_cpu
+        elif backend == "nndescent" and not self_only:
+            chosen = "hnsw"  # descent builds a k-NN graph of the base: other queries use HNSW
         self.backend = chosen
         self._index: Any = None
-        if chosen != "torch":
+        self._graph: tuple[np.ndarray, np.ndarray] | None = None
+        if chosen == "nndescent":
+            if k >= n:
+                raise InputError("k", f"k={k} needs {k + 1} points but there are {n}", "lower k")
+            self._graph = _descent_graph(self.base, k, seed)
+        elif chosen != "torch":
             with faiss_threads():
                 self._index = _faiss_index(self.base, k, chosen, seed)
 
@@ -222,6 +269,13 @@ class NeighbourIndex:
         with faiss_threads():
 
             def search(a: int, b: int) -> tuple[np.ndarray, np.ndarray]:
+                if self._graph is not None:
+                    g_idx, g_dist = self._graph
+                    if not self_search or k_ask > g_idx.shape[1]:
+                        msg = f"a descent graph of {g_idx.shape[1]} neighbours per node"
+                        raise ValueError(msg + " answers self-searches of at most that")
+                    pos = own[a:b]
+                    return g_dist[pos, :k_ask], g_idx[pos, :k_ask].astype(np.int64)
                 if self._index is None:
                     return _torch_search(base32, take(slice(a, b)), k_ask, self.device)
                 return _faiss_query(self._index, base32, take(slice(a, b)), k_ask)
@@ -236,7 +290,7 @@ class NeighbourIndex:
         if self_search:
             idx, dist = _drop_self(idx, dist, own, k)
         recall = None
-        if recall_sample > 0 and self.backend in {"hnsw", "ivf"}:
+        if recall_sample > 0 and self.backend in {"hnsw", "ivf", "nndescent"}:
             rng = make_rng(self.seed)
             sample = np.sort(rng.choice(m, min(recall_sample, m), replace=False))
             exact_d, exact_i = _faiss_search(base32, take(sample), k_ask, "flat", self.seed)
@@ -273,11 +327,14 @@ def knn(
     backend : ``auto`` (flat up to FLAT_WORK query-base pairs x dimensions, HNSW beyond;
         torch on CUDA),
         ``flat``,
-        ``hnsw``, ``ivf`` or ``torch``
+        ``hnsw``, ``ivf``, ``nndescent`` (a self-search by nearest-neighbour descent; HNSW
+        for queries) or ``torch``
     recall_sample : if > 0 and the backend is approximate, measure recall@k on that many queries
     """
     source = base if queries is None else queries
     m = np.shape(source)[0] if query_rows is None else np.asarray(query_rows).size
     # the index checks the backend, its search checks k against the base
-    index = NeighbourIndex(base, k + 1 if queries is None else k, m, backend, device, seed)
+    index = NeighbourIndex(
+        base, k + 1 if queries is None else k, m, backend, device, seed, self_only=queries is None
+    )
     return index.search(k, queries, query_rows, query_block, recall_sample)
