@@ -11,6 +11,7 @@ from typing import Any
 import numpy as np
 import numpy.typing as npt
 
+from rewardprop.data.pixels import release_rows
 from rewardprop.errors import DegenerateInputWarning, InputError
 from rewardprop.factors import SOURCES, FactorSpec, Source
 
@@ -80,6 +81,10 @@ class FeatureLayout:
             for lo in range(0, n, step):
                 hi = min(n, lo + step)
                 out[lo:hi, sel] = (a[lo:hi][:, cols] - mean) / scale
+                # a memory-mapped input's pages leave the resident set once read (the page
+                # cache keeps them): the features are all that is used until the write,
+                # and 10M drawer-open transitions' are 3.4 GB
+                release_rows(a, lo, hi)
         return out
 
 
@@ -199,13 +204,16 @@ def _stats(arr: np.ndarray) -> tuple[F64, F64]:
     top = np.zeros(d)
     for sl in blocks:
         top = np.maximum(top, np.abs(a[sl]).max(axis=0))
+        release_rows(a, sl.start, sl.stop)
     unit = np.where(top > 0, top, 1.0)
     total = np.zeros(d)
     for sl in blocks:
         total += (a[sl] / unit).sum(axis=0)
+        release_rows(a, sl.start, sl.stop)
     mean_u = total / n
     sq = np.zeros(d)
     for sl in blocks:
         sq += (((a[sl] / unit) - mean_u) ** 2).sum(axis=0)
+        release_rows(a, sl.start, sl.stop)
     std_u = np.sqrt(sq / n)
     return mean_u * unit, std_u * unit
