@@ -142,6 +142,7 @@ def targets(rows: list[dict[str, Any]]) -> list[str]:
                 f"{r['total_s']:.1f} s and {r['peak_rss_gib']:.2f} GiB (target {sec:g} s, "
                 f"{gib:g} GiB): " + ("met" if ok else "not met") + f"; solver {r['solver']}, "
                 f"{r['n_iter']} iterations, residual {r['residual']:.1e}."
+                + (f" {NOT_MET[(r['task'], r['Z'])]}" if not ok and (r["task"], r["Z"]) in NOT_MET else "")
             )
     by = {(r["Z"], r["mode"]): r for r in rows if r["task"] == TASK}
     big = by.get((1_000_000, "default"))
@@ -151,7 +152,17 @@ def targets(rows: list[dict[str, Any]]) -> list[str]:
             f"- 1M transitions, 10 % labels, read to write, unsliced: {big['total_s']:.1f} s and "
             f"{big['peak_rss_gib']:.2f} GiB peak RSS (target 120 s, 3 GiB): "
             + ("met." if ok else "not met.")
-            + f" HNSW recall {big['recall']:.3f} (target 0.95)."
+            + f" {big['backend']} recall {big['recall']:.3f} (target 0.95)."
+        )
+    ten = by.get((10_000_000, "default"))
+    if ten:
+        ok = ten["total_s"] <= 1200 and ten["peak_rss_gib"] <= 16
+        out.append(
+            f"- 10M transitions, 10 % labels, read to write, unsliced: {ten['total_s']:.0f} s "
+            f"({ten['total_s'] / 60:.1f} min) and {ten['peak_rss_gib']:.2f} GiB peak RSS "
+            "(target 20 min, 16 GiB): " + ("met." if ok else "not met.")
+            + f" {ten['backend']} recall {ten['recall']:.3f}; solver {ten['solver']}, "
+            f"{ten['n_iter']} iterations, residual {ten['residual']:.1e}."
         )
     for z in (10_000, 20_000):
         d, e = by.get((z, "default")), by.get((z, "exact"))
@@ -164,7 +175,7 @@ def targets(rows: list[dict[str, Any]]) -> list[str]:
                 "more accurate, so 'within 2 %' holds only in the direction that matters)."
             )
     d100, d1m = by.get((100_000, "default")), by.get((1_000_000, "default"))
-    if d100 and d1m:
+    if d100 and d1m and not ten:
         per = (d1m["peak_rss_gib"] - d100["peak_rss_gib"]) / 900_000
         mem = d1m["peak_rss_gib"] + per * 9_000_000
         # HNSW build and search grow like Z log Z; the other stages linearly (GMRES needed

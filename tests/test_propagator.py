@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import warnings
+from typing import Any
 
 import numpy as np
 import pytest
@@ -526,3 +527,45 @@ def test_reaching_nodes_follow_heavy_edges_to_a_target() -> None:
     got = reaching_nodes(W, targets)
     np.testing.assert_array_equal(got, expect)
     assert 0 < got.sum() < n
+
+
+def _graph_with_traps(n: int = 3000, pairs: int = 60, seed: int = 0) -> tuple[Any, Any, Any]:
+    """A random walk on 6 random out-edges per node, 10 % labelled, in which ``pairs`` pairs
+    of unlabelled nodes put all but 1e-4 of their weight on each other (near-closed sets)."""
+    g = np.random.default_rng(seed)
+    cols = g.integers(0, n, size=(n, 6))
+    vals = np.full((n, 6), 1 / 6)
+    lab = g.random(n) < 0.1
+    ends = g.choice(np.flatnonzero(~lab), size=2 * pairs, replace=False).reshape(pairs, 2)
+    for a, b in ends:
+        for i, j in ((a, b), (b, a)):
+            cols[i, 0], vals[i] = j, 1e-4 / 5
+            vals[i, 0] = 1 - 1e-4
+    W = sp.csr_matrix((vals.ravel(), (np.repeat(np.arange(n), 6), cols.ravel())), shape=(n, n))
+    W.setdiag(0)
+    W.eliminate_zeros()
+    W = sp.csr_matrix(W.multiply(1 / W.sum(axis=1)))
+    return W, lab, g.random(n)
+
+
+def test_the_trap_preconditioner_resolves_near_closed_sets() -> None:
+    from rewardprop.solve import FreeSystem, _krylov, harmonic_solve, trap_preconditioner
+
+    W, lab, rewards = _graph_with_traps()
+    free = ~lab
+    M = trap_preconditioner(W, free)
+    assert M is not None
+    A = FreeSystem(W, free)
+    b = (W @ np.where(free, 0.0, rewards))[A.rows]
+    x0 = np.zeros(A.shape[0])
+    _, plain = _krylov("gmres", A, b, x0, 1e-10, 2000)
+    x, with_traps = _krylov("gmres", A, b, x0, 1e-10, 2000, M=M)
+    assert with_traps < 60 and 3 * with_traps < plain  # 27 against 94
+    assert np.linalg.norm(b - A @ x) <= 1e-9 * np.linalg.norm(b)
+    res = harmonic_solve(W, lab, rewards, tol=1e-10)
+    exact = harmonic_solve(W, lab, rewards, solver="direct", tol=1e-10)
+    assert res.solver == "gmres"
+    np.testing.assert_allclose(res.values, exact.values, atol=1e-6)
+    light = W.copy()
+    light.data = np.minimum(light.data, 0.05)  # no edge over TRAP_WEIGHT: no sets
+    assert trap_preconditioner(light, free) is None

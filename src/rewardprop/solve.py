@@ -293,6 +293,67 @@ def _torch_gmres(
     return x.cpu().numpy().astype(np.float64), total
 
 
+#: edges heavier than this join the near-closed sets of :func:`trap_preconditioner`; sets of
+#: more than TRAP_MAX_NODES nodes are left out (their exact block solve could fill in). On
+#: quadruped-run 1M's graph (90,000 unknowns at 100k, 900,000 at 1M) GMRES needed 2,423
+#: iterations at 100k without it; with sets of edges over 0.5 (pairs only) 148 at 100k and
+#: 1,081 at 1M, over 0.1 (70,310 nodes in 24,469 sets of at most 58) 81 and 100
+TRAP_WEIGHT = 0.1
+TRAP_MAX_NODES = 64
+
+
+def trap_preconditioner(W: sp.csr_matrix, free: BoolArray) -> spla.LinearOperator | None:
+    """Block Jacobi on the near-closed sets of ``A = I - W_FF``: the strongly connected
+    components of the edges heavier than TRAP_WEIGHT among free nodes, each solved exactly;
+    every other node is left as it is. None when there are no such sets.
+
+    A walk that enters such a set leaves it with a small probability: A has an eigenvalue
+    that small on it, and plain GMRES needs thousands of iterations to resolve it
+    (quadruped-run 100k: 2,423 iterations, 81 with this preconditioner, 60 with the
+    smoothed-aggregation multigrid after its 3 s set-up; at 1M the multigrid took 277
+    iterations and 324 s, this 100 and 12 s). Found from W's heavy entries alone.
+    """
+    from scipy.sparse.csgraph import connected_components
+
+    m = int(free.sum())
+    new_index = np.full(W.shape[0], -1, dtype=np.int32 if m < 2**31 else np.int64)
+    new_index[free] = np.arange(m)
+    parts: list[tuple[np.ndarray, np.ndarray]] = []
+    for a in range(0, W.nnz, GATHER_ENTRIES):  # in blocks: heavy edges can be a third of W
+        heavy = a + np.flatnonzero(W.data[a : a + GATHER_ENTRIES] > TRAP_WEIGHT)
+        rows = np.searchsorted(W.indptr, heavy, side="right") - 1
+        cols = W.indices[heavy]
+        inside = free[rows] & free[cols]
+        parts.append((new_index[rows[inside]], new_index[cols[inside]]))
+    r = np.concatenate([q[0] for q in parts])
+    c = np.concatenate([q[1] for q in parts])
+    del parts
+    S = sp.csr_matrix((np.ones(r.size, dtype=np.int8), (r, c)), shape=(m, m))
+    _, comp = connected_components(S, directed=True, connection="strong")
+    size = np.bincount(comp)
+    nodes = np.flatnonzero((size[comp] > 1) & (size[comp] <= TRAP_MAX_NODES))
+    if nodes.size == 0:
+        return None
+    # the block of A on those nodes, kept only within each set
+    full_rows = np.flatnonzero(free)[nodes]
+    on_cycle = np.zeros(W.shape[0], dtype=bool)
+    on_cycle[full_rows] = True
+    W_b, _ = split_rows(W, on_cycle, np.zeros(W.shape[0]))
+    W_b = W_b.tocoo()
+    same = comp[nodes[W_b.row]] == comp[nodes[W_b.col]]
+    block = sp.identity(nodes.size, format="csc") - sp.csc_matrix(
+        (W_b.data[same], (W_b.row[same], W_b.col[same])), shape=W_b.shape
+    )
+    lu = spla.splu(block)
+
+    def apply(x: np.ndarray) -> F64:
+        y = np.array(x, dtype=np.float64).reshape(-1)
+        y[nodes] = lu.solve(y[nodes])
+        return y
+
+    return spla.LinearOperator((m, m), matvec=apply, dtype=np.float64)
+
+
 def amg_preconditioner(A: sp.csr_matrix) -> spla.LinearOperator:
     """One V-cycle of smoothed-aggregation multigrid (pyamg) for ``A = I - W_UU``.
 
@@ -377,7 +438,9 @@ def harmonic_solve(
     warn : False leaves the unreachable nodes to ``n_unreachable`` instead of a warning (for
         callers that count them over many solves, in threads, where catching warnings would
         change the process's global warning state under another thread's feet)
-    solver : ``auto`` (plain GMRES for QUICK_GMRES_ITER iterations, then GMRES preconditioned
+    solver : ``auto`` (GMRES for QUICK_GMRES_ITER iterations, preconditioned by an exact
+        solve on each near-closed set of nodes (:func:`trap_preconditioner`), then GMRES
+        preconditioned
         by algebraic multigrid, then the direct factorisation up to DIRECT_LIMIT unknowns;
         torch GMRES on CUDA), ``direct``, ``gmres``, ``amg_gmres``, ``bicgstab``,
         ``fixed_point`` or ``torch_gmres``. Each solve's relative residual is checked; a
@@ -456,7 +519,8 @@ def harmonic_solve(
                 x = np.asarray(lu.solve(b), dtype=np.float64)
                 factor_nnz = int(lu.L.nnz + lu.U.nnz)
         elif name == "quick_gmres":
-            x, it = _krylov("gmres", A, b, x_start, tol, QUICK_GMRES_ITER)
+            M_traps = trap_preconditioner(W, free)
+            x, it = _krylov("gmres", A, b, x_start, tol, QUICK_GMRES_ITER, M=M_traps)
         elif name in ("amg_gmres", "quick_amg"):
             limit = QUICK_AMG_ITER if name == "quick_amg" else maxiter
             M = amg_preconditioner(A.matrix())
