@@ -18,6 +18,9 @@ from scale import COLUMNS, TASK
 #: the hard-data targets (issue 13): columns that all vary
 HARD_TARGETS = {100_000: (15.0, 1.5), 1_000_000: (120.0, 3.0)}
 
+#: what was measured on the hard rows that miss their targets, written next to them
+NOT_MET: dict[tuple[str, int], str] = {}
+
 #: the paper's Discussion tables (dense graph on an RTX 3090), for comparison
 PAPER = [
     {"Z": 10_000, "memory_gib": 2.3, "seconds": "2.6-12.7"},
@@ -142,28 +145,23 @@ def targets(rows: list[dict[str, Any]]) -> list[str]:
                 f"{r['total_s']:.1f} s and {r['peak_rss_gib']:.2f} GiB (target {sec:g} s, "
                 f"{gib:g} GiB): " + ("met" if ok else "not met") + f"; solver {r['solver']}, "
                 f"{r['n_iter']} iterations, residual {r['residual']:.1e}."
-                + (f" {NOT_MET[(r['task'], r['Z'])]}" if not ok and (r["task"], r["Z"]) in NOT_MET else "")
+                + (f" {NOT_MET[r['task'], r['Z']]}" if (r["task"], r["Z"]) in NOT_MET else "")
             )
     by = {(r["Z"], r["mode"]): r for r in rows if r["task"] == TASK}
-    big = by.get((1_000_000, "default"))
-    if big:
-        ok = big["total_s"] <= 120 and big["peak_rss_gib"] <= 3
-        out.append(
-            f"- 1M transitions, 10 % labels, read to write, unsliced: {big['total_s']:.1f} s and "
-            f"{big['peak_rss_gib']:.2f} GiB peak RSS (target 120 s, 3 GiB): "
-            + ("met." if ok else "not met.")
-            + f" {big['backend']} recall {big['recall']:.3f} (target 0.95)."
-        )
+    # the easy data's read-to-write targets: (Z, seconds, GiB)
+    for z, sec, gib in ((1_000_000, 120, 3), (10_000_000, 1200, 16)):
+        r = by.get((z, "default"))
+        if r:
+            ok = r["total_s"] <= sec and r["peak_rss_gib"] <= gib
+            out.append(
+                f"- {z // 1_000_000}M transitions, 10 % labels, read to write, unsliced: "
+                f"{r['total_s']:.1f} s ({r['total_s'] / 60:.1f} min) and "
+                f"{r['peak_rss_gib']:.2f} GiB peak RSS (target {sec} s, {gib} GiB): "
+                + ("met." if ok else "not met.")
+                + f" {r['backend']} recall {r['recall']:.3f} (target 0.95); solver "
+                f"{r['solver']}, {r['n_iter']} iterations, residual {r['residual']:.1e}."
+            )
     ten = by.get((10_000_000, "default"))
-    if ten:
-        ok = ten["total_s"] <= 1200 and ten["peak_rss_gib"] <= 16
-        out.append(
-            f"- 10M transitions, 10 % labels, read to write, unsliced: {ten['total_s']:.0f} s "
-            f"({ten['total_s'] / 60:.1f} min) and {ten['peak_rss_gib']:.2f} GiB peak RSS "
-            "(target 20 min, 16 GiB): " + ("met." if ok else "not met.")
-            + f" {ten['backend']} recall {ten['recall']:.3f}; solver {ten['solver']}, "
-            f"{ten['n_iter']} iterations, residual {ten['residual']:.1e}."
-        )
     for z in (10_000, 20_000):
         d, e = by.get((z, "default")), by.get((z, "exact"))
         if d and e:
