@@ -187,6 +187,7 @@ def run_one(task: str, z: int, mode: str, threads: int, work: Path) -> dict[str,
     from rewardprop.threads import set_threads
 
     set_threads(threads)
+    code = code_version()  # the code this row runs, not what the tree holds when it ends
     tag = "" if task == TASK else task.replace("/", "_") + "_"
     src, truth_path = scale_input(task, z, work)
     t0 = time.perf_counter()
@@ -234,7 +235,7 @@ def run_one(task: str, z: int, mode: str, threads: int, work: Path) -> dict[str,
         "n_iter": model.n_iter_,
         "residual": model.residual_,
         "machine": cpu_model(),
-        "code": code_version(),
+        "code": code,
     }
     return row
 

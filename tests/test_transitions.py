@@ -68,3 +68,14 @@ def test_episode_ids_follow_terminals_and_timeouts() -> None:
         timeouts=np.array([0, 0, 0, 0, 1, 0, 0, 0, 0, 1], dtype=bool),
     )
     assert t.episode_ids().tolist() == [0, 0, 0, 1, 1, 2, 2, 2, 2, 2]
+
+
+def test_non_finite_rows_are_found_block_by_block(monkeypatch: pytest.MonkeyPatch) -> None:
+    import rewardprop.data.transitions as tr
+
+    monkeypatch.setattr(tr, "FINITE_BLOCK", 12)  # 4 rows of 3 columns per block
+    obs = np.zeros((50, 3))
+    obs[37, 1] = np.inf
+    z = np.zeros(50, dtype=bool)
+    with pytest.raises(InputError, match="first at row 37"):
+        Transitions(obs, np.zeros((50, 2)), np.zeros(50), z, z)

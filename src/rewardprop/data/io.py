@@ -251,8 +251,8 @@ def _stream_member(zf: zipfile.ZipFile, info: zipfile.ZipInfo, arr: np.ndarray) 
     """One NPZ member written a block of rows at a time: the same bytes as
     ``writestr(info, <the .npy bytes>)``, without the two whole copies (the buffer and its
     value) that a 3.7 GB pixel array would need; a memory-mapped source's pages are handed
-    back after each block (:func:`rewardprop.data.pixels.release_rows`)."""
-    from rewardprop.data.pixels import release_rows
+    back after each block (:func:`rewardprop.data.mapped.release_rows`)."""
+    from rewardprop.data.mapped import release_rows
 
     sink = _HeaderOnly()
     with contextlib.suppress(_HeaderWrittenError):

@@ -13,14 +13,13 @@ whole and never copied. The channel structure survives, so the paper's per-chann
 
 from __future__ import annotations
 
-import contextlib
-import mmap
 from dataclasses import replace
 from typing import Any
 
 import numpy as np
 import numpy.typing as npt
 
+from rewardprop.data.mapped import release_rows
 from rewardprop.data.transitions import Transitions
 from rewardprop.errors import InputError
 
@@ -59,33 +58,6 @@ def _check_pool(pool: int, shape: tuple[int, ...], field: str) -> None:
 
 def _divisors(h: int, w: int) -> list[int]:
     return [d for d in range(1, min(h, w) + 1) if h % d == 0 and w % d == 0]
-
-
-def release_rows(arr: np.ndarray, start: int, stop: int) -> None:
-    """Hand the pages of rows ``start:stop`` of a memory-mapped array back to the OS.
-
-    The pages stay in the page cache (a later read is cheap) but leave this process's
-    resident set, so a pass over a file larger than memory keeps only one block resident.
-    Arrays that are not file mappings are left alone.
-    """
-    owner: Any = arr
-    while isinstance(owner, np.ndarray) and not isinstance(owner, np.memmap):
-        owner = owner.base  # np.asarray of a memmap is a plain view of it
-    base = getattr(owner, "_mmap", None)
-    if not isinstance(base, mmap.mmap) or not arr.flags.c_contiguous:
-        return
-    row = arr.strides[0]
-    # offset of the array's first byte inside the mapping
-    buf = np.frombuffer(base, dtype=np.uint8)
-    offset = arr.__array_interface__["data"][0] - buf.__array_interface__["data"][0]
-    lo = offset + start * row
-    hi = offset + stop * row
-    page = mmap.PAGESIZE
-    lo = (lo + page - 1) // page * page  # whole pages inside the rows only
-    hi = hi // page * page
-    if hi > lo:
-        with contextlib.suppress(OSError, ValueError):  # advice only
-            base.madvise(mmap.MADV_DONTNEED, lo, hi - lo)
 
 
 def pixel_features(

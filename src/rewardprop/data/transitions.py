@@ -10,6 +10,7 @@ from typing import Any
 import numpy as np
 import numpy.typing as npt
 
+from rewardprop.data.mapped import release_rows
 from rewardprop.errors import InputError
 
 FloatArray = npt.NDArray[np.floating[Any]]
@@ -52,14 +53,24 @@ def _as_float_matrix(name: str, value: Any, n: int | None) -> FloatArray:
         )
     if arr.shape[1] == 0:
         raise InputError(name, "has zero columns", "give at least one column")
-    if not np.all(np.isfinite(arr)):
-        bad = int(np.argwhere(~np.isfinite(arr))[0, 0])
-        raise InputError(
-            name,
-            f"contains NaN or inf (first at row {bad})",
-            "remove or repair those transitions; only rewards may be NaN (missing)",
-        )
+    # in row blocks, each handed back to the OS once checked when the array is a file
+    # mapping: a 10M x 39 float32 input is 1.6 GB of pages, and its bool mask 0.4 GB more
+    step = max(1, FINITE_BLOCK // max(1, arr.shape[1]))
+    for lo in range(0, arr.shape[0], step):
+        part = arr[lo : lo + step]
+        if not np.all(np.isfinite(part)):
+            bad = lo + int(np.argwhere(~np.isfinite(part))[0, 0])
+            raise InputError(
+                name,
+                f"contains NaN or inf (first at row {bad})",
+                "remove or repair those transitions; only rewards may be NaN (missing)",
+            )
+        release_rows(arr, lo, min(arr.shape[0], lo + step))
     return arr
+
+
+#: elements checked for NaN and inf at once
+FINITE_BLOCK = 1 << 24
 
 
 def _as_flags(name: str, value: Any, n: int) -> BoolArray:

@@ -11,7 +11,7 @@ from typing import Any
 import numpy as np
 import numpy.typing as npt
 
-from rewardprop.data.pixels import release_rows
+from rewardprop.data.mapped import release_rows
 from rewardprop.errors import DegenerateInputWarning, InputError
 from rewardprop.factors import SOURCES, FactorSpec, Source
 
