@@ -569,3 +569,13 @@ def test_the_trap_preconditioner_resolves_near_closed_sets() -> None:
     light = W.copy()
     light.data = np.minimum(light.data, 0.05)  # no edge over TRAP_WEIGHT: no sets
     assert trap_preconditioner(light, free) is None
+
+
+def test_the_row_block_product_equals_scipys_bit_for_bit(monkeypatch: pytest.MonkeyPatch) -> None:
+    from rewardprop import solve, threads
+
+    monkeypatch.setattr(solve, "PARALLEL_NNZ", 1)
+    monkeypatch.setattr(threads, "usable_cores", lambda: 3)
+    W = sp.random(500, 500, density=0.05, random_state=7, format="csr")
+    x = np.random.default_rng(8).normal(size=500)
+    np.testing.assert_array_equal(solve.parallel_matvec(W, x), W @ x)

@@ -9,6 +9,7 @@ counted, and then held fixed like labels while the rest is solved.
 
 from __future__ import annotations
 
+import itertools
 import warnings
 import weakref
 from collections.abc import Callable
@@ -60,6 +61,35 @@ def gmres_restart(m: int) -> int:
     return int(np.clip(KRYLOV_BYTES // (8 * max(m, 1)) - 1, MIN_RESTART, GMRES_RESTART))
 
 
+#: non-zeros below which a sparse product stays on one thread
+PARALLEL_NNZ = 4_000_000
+
+
+def parallel_matvec(W: sp.csr_matrix, x: F64) -> F64:
+    """``W @ x`` for a CSR matrix, its rows split into one block per usable core."""
+    from rewardprop.threads import map_blocks, usable_cores
+
+    n = W.shape[0]
+    parts = usable_cores()
+    if W.nnz < PARALLEL_NNZ or parts < 2:
+        out: F64 = W @ x
+        return out
+    y = np.empty(n, dtype=np.result_type(W.dtype, x.dtype))
+    cuts = np.searchsorted(W.indptr, np.linspace(0, W.nnz, parts + 1)[1:-1])
+    bounds = np.r_[0, cuts, n]
+
+    def block(ab: tuple[int, int]) -> None:
+        a, b = ab
+        lo, hi = W.indptr[a], W.indptr[b]
+        view = sp.csr_matrix(
+            (W.data[lo:hi], W.indices[lo:hi], W.indptr[a : b + 1] - lo), shape=(b - a, W.shape[1])
+        )
+        y[a:b] = view @ x
+
+    map_blocks(block, [(int(a), int(b)) for a, b in itertools.pairwise(bounds)])
+    return y
+
+
 class FreeSystem(spla.LinearOperator):  # type: ignore[misc]
     """``A = I - W_FF`` on the free nodes F, applied through the whole W: ``A x`` is
     ``x - (W x_full)[F]`` with ``x_full`` zero off F. W's rows of the other nodes cost 10 %
@@ -75,10 +105,11 @@ class FreeSystem(spla.LinearOperator):  # type: ignore[misc]
         self._A: sp.csr_matrix | None = None
 
     def off_diagonal(self, x: F64) -> F64:
-        """``W_FF x``."""
+        """``W_FF x``: W's product in row blocks on every core (scipy's sparse product runs
+        on one thread and releases the GIL; each row's sum is the one it would be whole)."""
         full = np.zeros(self.W.shape[0])
         full[self.rows] = x
-        out: F64 = (self.W @ full)[self.rows]
+        out: F64 = parallel_matvec(self.W, full)[self.rows]
         return out
 
     def _matvec(self, x: np.ndarray) -> F64:
@@ -480,7 +511,7 @@ def harmonic_solve(
         return SolveResult(values, "none", 0, 0.0, n_unreach, n_comp, 0.0)
     A = FreeSystem(W, free)
     fixed = np.where(free, 0.0, values)
-    b = (W @ fixed)[A.rows]  # W_FL R_L (and the unreachable nodes' fallback values)
+    b = parallel_matvec(W, fixed)[A.rows]  # W_FL R_L (and the unreachable nodes' fallbacks)
     del fixed
     order: list[str]
     remembered = _solved_by(W)
