@@ -19,7 +19,12 @@ from scale import COLUMNS, TASK
 HARD_TARGETS = {100_000: (15.0, 1.5), 1_000_000: (120.0, 3.0)}
 
 #: what was measured on the hard rows that miss their targets, written next to them
-NOT_MET: dict[tuple[str, int], str] = {}
+NOT_MET: dict[tuple[str, int], str] = {
+    ("dmc/quadruped-run", 1_000_000): "0.3 s over the line, inside this VM's run-to-run "
+    "spread (up to 25 %), so a tie, not a pass: the neighbour descent in 90 dimensions is 84 s "
+    "of it (recall 0.966), the fit 17.6 s, the solve 9.6 s (100 iterations; 324 s with the "
+    "multigrid before the trap preconditioner).",
+}
 
 #: the paper's Discussion tables (dense graph on an RTX 3090), for comparison
 PAPER = [
@@ -193,6 +198,44 @@ def targets(rows: list[dict[str, Any]]) -> list[str]:
 #: what each change bought at 1M (the same command, this machine)
 HISTORY = [
     "## What each change bought (1M row)",
+    "",
+    "Session 13 (AMD EPYC, nothing else running; rows with `code` 855dd94, the 10M row "
+    "98d8a6e). Memory first, measured stage by stage on the 1M drawer-open input: the graph "
+    "is searched 262,144 nodes at a time into (Z, k) energies and int32 neighbours, the "
+    "softmax overwrites the energies and the CSR matrix holds those arrays (no copies); the "
+    "solve applies I - W_UU through the whole W (no W_UU or I - W_UU matrices unless the LU "
+    "or the multigrid need them) within a 2 GiB GMRES basis; reachability is a level-by-level "
+    "search of W's CSC form (5 bytes per edge, where the reversed CSR with a super-source and "
+    "scipy's float64 copy took 25); a memory-mapped input's pages are handed back to the OS "
+    "once checked and standardised. 1M drawer-open: 3.31 to 1.70 GiB peak (82 s). Then the "
+    "search: the graph's own k-NN graph is built by nearest-neighbour descent (pynndescent "
+    "0.8.0) up to 3M nodes: on 1M theta-scaled humanoid-run points 70 s at recall 0.985 "
+    "(FAISS HNSW 153 s at 0.931), on drawer-open's 27.5 s at 1.000 (38 s at 0.986), 100k "
+    "humanoid 5.0 s at 0.993 (13.5 s at 0.940); it needs about 1 GB per million nodes while "
+    "it runs (HNSW's index 0.3), so 10M stays on HNSW. Its first call in a fresh environment "
+    "compiles (numba) for about 60 s. Then the solve on quadruped-run, whose graphs are "
+    "ill-conditioned: a few near-closed sets of unlabelled nodes (a walk that enters one "
+    "leaves it with probability 1e-7 per step: after 2,000 steps of W_UU the largest entry was "
+    "still 0.9995) made plain GMRES need 2,423 iterations at 100k, and at 1M the quick "
+    "attempt failed and the multigrid took 277 iterations (solve 324 s, held-out fold 80 s, "
+    "4.96 GiB). Exact solves on the strongly connected components of the edges over 0.1 (up "
+    "to 64 nodes; 70,310 of 900,000 nodes at 1M) as GMRES's preconditioner: 81 iterations "
+    "at 100k and 100 at 1M, solve 9.6 s. Sets of pairs only (edges over 0.5) gave 148 and "
+    "1,081. Tried and not kept: pyamg's AIR multigrid (made for directed operators): 1.5 s "
+    "on quadruped 10k where the LU took 18 s, but its set-up took 717 s at 100k, and as a "
+    "step before the LU it made walker-walk at 1 % labels 179 s instead of 7.5 s. The "
+    "quadruped 10k graph is not helped by the trap preconditioner either (a quarter of its "
+    "rows put over 0.9 on one neighbour): it is solved by the LU (18 s with fill) and so are "
+    "its five held-out folds (108 s).",
+    "",
+    "The 10M row: the first 1M of the pool is the committed 1M pool, the rest 9 more pools "
+    "of 2,000 episodes with seeds 1-9 (`bench/scale.py --pool-only --sizes 10000000`, twice "
+    "for two cores; 550 s per chunk), `.venv/bin/python bench/scale.py --sizes 10000000 "
+    "--exact-max 0`: 1,715 s (fit 119 s, HNSW build and search 848 s, solve 628 s for 250 "
+    "GMRES iterations at 2.5 s each, held-out fold 96 s, write 5 s), 10.60 GiB peak RSS "
+    "(target 16 GiB: met; 20 minutes: not met), MSE 0.0090. It ran before the solve's "
+    "products went to both cores and before the input checks gave their pages back (1.6 GB "
+    "of next_observations were resident through it).",
     "",
     "Session 12 made the drawer-open 100k and 1M rows again on the AMD EPYC "
     "(`.venv/bin/python bench/scale.py --sizes 100000 1000000 --exact-max 0`, code dea3e5a): "
