@@ -272,7 +272,9 @@ def infer(
         ),
     ] = True,
     confidence: Annotated[float, typer.Option(help="the intervals' coverage")] = 0.9,
-    neighbours: Annotated[str, typer.Option(help="auto, flat, hnsw, ivf, torch")] = "auto",
+    neighbours: Annotated[
+        str, typer.Option(help="auto, flat, hnsw, ivf, nndescent, torch")
+    ] = "auto",
     device: Annotated[str, typer.Option(help="auto, cpu or cuda")] = "auto",
     seed: SeedOpt = 0,
     report: Annotated[Path | None, typer.Option(help="write the fit report as JSON here")] = None,
