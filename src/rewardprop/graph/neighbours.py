@@ -39,7 +39,7 @@ HNSW_EF_CONSTRUCTION_LOW, HNSW_EF_CONSTRUCTION_HIGH = 40, 20
 #: 0.985, where HNSW took 153 s at 0.931; drawer-open 1M x 17 in 27.5 s at 1.000 (HNSW 38 s
 #: at 0.986); 100k x 88 in 5.0 s at 0.993 (HNSW 13.5 s at 0.940). It needs about 1 GB per
 #: million nodes while it runs, HNSW about 0.3 (bench/results/scale.md), so 10M nodes use HNSW
-NNDESCENT_MAX_NODES = 3_000_000
+NNDESCENT_MAX_NODES = 12_000_000
 #: nearest neighbours per node a fitted TRAIN keeps from its graph's search (``nearest_``),
 #: for ``suggest``'s graph strategy: 40 bytes per node, where a second search in 88
 #: dimensions cost 29 s at 100k (bench/results/suggest_scale.md)
