@@ -209,10 +209,10 @@ HISTORY = [
     "scipy's float64 copy took 25); a memory-mapped input's pages are handed back to the OS "
     "once checked and standardised. 1M drawer-open: 3.31 to 1.70 GiB peak (82 s). Then the "
     "search: the graph's own k-NN graph is built by nearest-neighbour descent (pynndescent "
-    "0.8.0) up to 3M nodes: on 1M theta-scaled humanoid-run points 70 s at recall 0.985 "
+    "0.8.0) up to 12M nodes (3M until the 10M row was measured): on 1M theta-scaled humanoid-run points 70 s at recall 0.985 "
     "(FAISS HNSW 153 s at 0.931), on drawer-open's 27.5 s at 1.000 (38 s at 0.986), 100k "
     "humanoid 5.0 s at 0.993 (13.5 s at 0.940); it needs about 1 GB per million nodes while "
-    "it runs (HNSW's index 0.3), so 10M stays on HNSW. Its first call in a fresh environment "
+    "it runs (HNSW's index 0.3; at 10M 12.06 GiB peak). Its first call in a fresh environment "
     "compiles (numba) for about 60 s. Then the solve on quadruped-run, whose graphs are "
     "ill-conditioned: a few near-closed sets of unlabelled nodes (a walk that enters one "
     "leaves it with probability 1e-7 per step: after 2,000 steps of W_UU the largest entry was "
@@ -230,12 +230,14 @@ HISTORY = [
     "",
     "The 10M row: the first 1M of the pool is the committed 1M pool, the rest 9 more pools "
     "of 2,000 episodes with seeds 1-9 (`bench/scale.py --pool-only --sizes 10000000`, twice "
-    "for two cores; 550 s per chunk), `.venv/bin/python bench/scale.py --sizes 10000000 "
-    "--exact-max 0`: 1,715 s (fit 119 s, HNSW build and search 848 s, solve 628 s for 250 "
-    "GMRES iterations at 2.5 s each, held-out fold 96 s, write 5 s), 10.60 GiB peak RSS "
-    "(target 16 GiB: met; 20 minutes: not met), MSE 0.0090. It ran before the solve's "
-    "products went to both cores and before the input checks gave their pages back (1.6 GB "
-    "of next_observations were resident through it).",
+    "for two cores; 550 s per chunk). The committed row (code fe6418d, `.venv/bin/python "
+    "bench/scale.py --one 10000000 default`, its RESULT row put into scale.csv): 847 s "
+    "(fit 125 s, neighbour descent 412 s at recall 0.996, solve 206 s for 95 GMRES "
+    "iterations, held-out fold 73 s, write 9 s), 12.06 GiB peak RSS (the descent's; targets "
+    "20 minutes and 16 GiB: met), MSE 0.0092. The run before it (code 98d8a6e: HNSW at 10M, "
+    "the solve's products on one core, the input's next_observations pages resident) took "
+    "1,715 s (HNSW 848 s, solve 628 s for 250 iterations) at 10.60 GiB, MSE 0.0093; "
+    "the descent was then allowed up to 12M nodes (it had been kept to 3M for its memory).",
     "",
     "Session 12 made the drawer-open 100k and 1M rows again on the AMD EPYC "
     "(`.venv/bin/python bench/scale.py --sizes 100000 1000000 --exact-max 0`, code dea3e5a): "

@@ -37,8 +37,10 @@ HNSW_EF_CONSTRUCTION_LOW, HNSW_EF_CONSTRUCTION_HIGH = 40, 20
 #: descent (pynndescent) where the exact search is too slow, up to this many nodes, and by
 #: HNSW beyond. On theta-scaled points, 2 cores: humanoid-run 1M x 88 in 70 s at recall
 #: 0.985, where HNSW took 153 s at 0.931; drawer-open 1M x 17 in 27.5 s at 1.000 (HNSW 38 s
-#: at 0.986); 100k x 88 in 5.0 s at 0.993 (HNSW 13.5 s at 0.940). It needs about 1 GB per
-#: million nodes while it runs, HNSW about 0.3 (bench/results/scale.md), so 10M nodes use HNSW
+#: at 0.986); 100k x 88 in 5.0 s at 0.993 (HNSW 13.5 s at 0.940); drawer-open 10M x 17 in
+#: 412 s at 0.996 (HNSW 848 s at 0.992), the whole run's peak 12.06 GiB against HNSW's 10.60
+#: (bench/results/scale.md). It needs about 1 GB per million nodes while it runs, HNSW about
+#: 0.3, so beyond 12M nodes (16 GiB) HNSW builds the graph
 NNDESCENT_MAX_NODES = 12_000_000
 #: nearest neighbours per node a fitted TRAIN keeps from its graph's search (``nearest_``),
 #: for ``suggest``'s graph strategy: 40 bytes per node, where a second search in 88
