@@ -32,6 +32,8 @@ from runner import CsvTable, emit_result, optional_float, result_of
 HERE = Path(__file__).parent
 TASK = "metaworld/drawer-open-v3"
 POOL_EPISODES = 2000
+#: the arrays of a pool that the scale inputs keep (its extras are dropped)
+CORE_FIELDS = ("observations", "actions", "rewards", "terminals", "timeouts", "next_observations")
 
 
 def pool_episodes(task: str, size: int) -> int:
@@ -120,8 +122,7 @@ def join_chunks(chunks: int) -> Path:
     if missing:
         raise SystemExit(f"chunks {missing} of {path.name} are missing: run --pool-only")
     parts = [read_dataset(chunk_path(s)) for s in range(chunks)]
-    fields = ("observations", "actions", "rewards", "terminals", "timeouts", "next_observations")
-    joined = {f: np.concatenate([np.asarray(getattr(p, f)) for p in parts]) for f in fields}
+    joined = {f: np.concatenate([np.asarray(getattr(p, f)) for p in parts]) for f in CORE_FIELDS}
     write_dataset(replace(parts[0], **joined, labelled=None, extras={}, layouts={}), path)
     return path
 
@@ -158,17 +159,7 @@ def scale_input(task: str, z: int, work: Path) -> tuple[Path, Path]:
         from dataclasses import replace
 
         pool = read_dataset(find_pool(task, z))
-        cut: dict[str, Any] = {
-            k: np.asarray(getattr(pool, k))[:z]
-            for k in (
-                "observations",
-                "actions",
-                "rewards",
-                "terminals",
-                "timeouts",
-                "next_observations",
-            )
-        }
+        cut: dict[str, Any] = {k: np.asarray(getattr(pool, k))[:z] for k in CORE_FIELDS}
         cut["timeouts"] = cut["timeouts"].copy()
         cut["timeouts"][-1] = True
         sliced = replace(pool, **cut, labelled=None, extras={}, layouts={})

@@ -553,7 +553,7 @@ def test_the_trap_preconditioner_resolves_near_closed_sets() -> None:
 
     W, lab, rewards = _graph_with_traps()
     free = ~lab
-    M = trap_preconditioner(W, free)
+    M = trap_preconditioner(FreeSystem(W, free))
     assert M is not None
     A = FreeSystem(W, free)
     b = (W @ np.where(free, 0.0, rewards))[A.rows]
@@ -568,7 +568,7 @@ def test_the_trap_preconditioner_resolves_near_closed_sets() -> None:
     np.testing.assert_allclose(res.values, exact.values, atol=1e-6)
     light = W.copy()
     light.data = np.minimum(light.data, 0.05)  # no edge over TRAP_WEIGHT: no sets
-    assert trap_preconditioner(light, free) is None
+    assert trap_preconditioner(FreeSystem(light, free)) is None
 
 
 def test_the_row_block_product_equals_scipys_bit_for_bit(monkeypatch: pytest.MonkeyPatch) -> None:

@@ -418,7 +418,7 @@ class RewardPropagator(Estimator):
                 graph = self._sparse(edge_weights(e, nb, inplace=not keep))
                 del e, nb
         scale, searched = 1.0, False  # whether fold 0 chose the scale (it then leaves the estimate)
-        if self.scale_search and held.n_val and parts is not None:
+        if parts is not None:  # kept only for the scale search
             searched = True
             with self._stage("scale search"):
                 scale, history = search_scale(

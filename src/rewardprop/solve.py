@@ -333,7 +333,7 @@ TRAP_WEIGHT = 0.1
 TRAP_MAX_NODES = 64
 
 
-def trap_preconditioner(W: sp.csr_matrix, free: BoolArray) -> spla.LinearOperator | None:
+def trap_preconditioner(A: FreeSystem) -> spla.LinearOperator | None:
     """Block Jacobi on the near-closed sets of ``A = I - W_FF``: the strongly connected
     components of the edges heavier than TRAP_WEIGHT among free nodes, each solved exactly;
     every other node is left as it is. None when there are no such sets.
@@ -344,9 +344,7 @@ def trap_preconditioner(W: sp.csr_matrix, free: BoolArray) -> spla.LinearOperato
     smoothed-aggregation multigrid after its 3 s set-up; at 1M the multigrid took 277
     iterations and 324 s, this 100 and 12 s). Found from W's heavy entries alone.
     """
-    from scipy.sparse.csgraph import connected_components
-
-    m = int(free.sum())
+    W, free, m = A.W, A.free, A.shape[0]
     new_index = np.full(W.shape[0], -1, dtype=np.int32 if m < 2**31 else np.int64)
     new_index[free] = np.arange(m)
     parts: list[tuple[np.ndarray, np.ndarray]] = []
@@ -366,10 +364,9 @@ def trap_preconditioner(W: sp.csr_matrix, free: BoolArray) -> spla.LinearOperato
     if nodes.size == 0:
         return None
     # the block of A on those nodes, kept only within each set
-    full_rows = np.flatnonzero(free)[nodes]
-    on_cycle = np.zeros(W.shape[0], dtype=bool)
-    on_cycle[full_rows] = True
-    W_b, _ = split_rows(W, on_cycle, np.zeros(W.shape[0]))
+    in_set = np.zeros(W.shape[0], dtype=bool)
+    in_set[A.rows[nodes]] = True
+    W_b, _ = split_rows(W, in_set, np.zeros(W.shape[0]))
     W_b = W_b.tocoo()
     same = comp[nodes[W_b.row]] == comp[nodes[W_b.col]]
     block = sp.identity(nodes.size, format="csc") - sp.csc_matrix(
@@ -550,7 +547,7 @@ def harmonic_solve(
                 x = np.asarray(lu.solve(b), dtype=np.float64)
                 factor_nnz = int(lu.L.nnz + lu.U.nnz)
         elif name == "quick_gmres":
-            M_traps = trap_preconditioner(W, free)
+            M_traps = trap_preconditioner(A)
             x, it = _krylov("gmres", A, b, x_start, tol, QUICK_GMRES_ITER, M=M_traps)
         elif name in ("amg_gmres", "quick_amg"):
             limit = QUICK_AMG_ITER if name == "quick_amg" else maxiter

@@ -69,10 +69,11 @@ def row_chunks(n_rows: int, k: int, n_features: int) -> list[slice]:
     return [slice(a, min(n_rows, a + step)) for a in range(0, n_rows, step)]
 
 
-def softmax_neg(energies: F64) -> F64:
-    """Row softmax of ``-energies`` (stable)."""
-    shifted = energies - energies.min(axis=1, keepdims=True)
-    w: F64 = np.exp(-shifted)
+def softmax_neg(energies: F64, out: F64 | None = None) -> F64:
+    """Row softmax of ``-energies`` (stable); into ``out`` (which may be ``energies``)."""
+    w: F64 = np.subtract(energies, energies.min(axis=1, keepdims=True), out=out)
+    np.negative(w, out=w)
+    np.exp(w, out=w)
     w /= w.sum(axis=1, keepdims=True)
     return w
 
@@ -115,11 +116,7 @@ def edge_weights(e: F64, nb: npt.NDArray[np.integer[Any]], inplace: bool = False
     Z, k = e.shape
     w = e if inplace else e.copy()
     for sl in row_chunks(Z, k, 1):  # the row minima and sums: one chunk's temporaries
-        part = w[sl]
-        part -= part.min(axis=1, keepdims=True)
-        np.negative(part, out=part)
-        np.exp(part, out=part)
-        part /= part.sum(axis=1, keepdims=True)
+        softmax_neg(w[sl], out=w[sl])
     index_dtype = np.int32 if Z < 2**31 else np.int64
     indptr = np.arange(0, Z * k + 1, k, dtype=index_dtype)
     indices = nb.reshape(-1).astype(index_dtype, copy=not inplace)

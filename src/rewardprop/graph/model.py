@@ -135,10 +135,10 @@ class EdgeModel:
         nb = np.empty((Z, k), dtype=index_dtype)
         m = min(n_nearest, kc)
         nearest = np.empty((Z, m), dtype=np.int32)
+        starts = self.layout.factor_starts
         for a in range(0, Z, block):
             sl = slice(a, min(Z, a + block))
             res = index.search(kc, query_rows=np.arange(a, sl.stop))
-            starts = self.layout.factor_starts
             eb = edge_energies(X[sl], X, res.indices, starts, self.p, self.energy)
             e[sl], nb[sl] = top_k_by_energy(eb, res.indices, k)
             nearest[sl] = res.indices[:, :m]
@@ -149,9 +149,7 @@ class EdgeModel:
             sample = np.sort(make_rng(self.seed).choice(Z, min(RECALL_SAMPLE, Z), replace=False))
             recall = index.search(kc, query_rows=sample, recall_sample=sample.size).recall
         if episode_ids is not None:
-            e, nb = with_episode_neighbours(
-                e, nb, episode_ids, X, self.layout.factor_starts, self.p, self.energy
-            )
+            e, nb = with_episode_neighbours(e, nb, episode_ids, X, starts, self.p, self.energy)
         return GraphEdges(e, nb, nearest, index.backend, recall)
 
     def predict(
