@@ -88,7 +88,9 @@ def test_sparse_with_full_k_equals_exact_mode() -> None:
     np.testing.assert_allclose(sparse.transduction_, exact.transduction_, atol=1e-6)
 
 
-@pytest.mark.parametrize("solver", ["gmres", "amg_gmres", "bicgstab", "fixed_point", "torch_gmres"])
+@pytest.mark.parametrize(
+    "solver", ["gmres", "ilu_gmres", "amg_gmres", "bicgstab", "fixed_point", "torch_gmres"]
+)
 def test_iterative_solvers_equal_direct(solver: str) -> None:
     t, _ = smooth_dataset(n=400, seed=4, label_ratio=0.15)
     direct = RewardPropagator(k=12, solver="direct", tol=1e-12).fit(t)
@@ -402,16 +404,51 @@ def _walk_on_a_path(n: int = 3_000) -> tuple[sp.csr_matrix, np.ndarray, np.ndarr
     return W, lab, rewards
 
 
-def test_an_ill_conditioned_graph_gets_the_multigrid_not_the_factorisation() -> None:
+def test_an_ill_conditioned_graph_gets_the_incomplete_factors_not_the_factorisation() -> None:
     """A random walk on a 3,000-node path labelled at both ends: the harmonic solution is the
     straight line between them, plain GMRES needs thousands of iterations (the condition
-    number grows as n^2), and the multigrid-preconditioned GMRES reaches the tolerance."""
+    number grows as n^2), and GMRES preconditioned by incomplete LU factors reaches the
+    tolerance (on a path they are the whole factorisation: no fill to drop)."""
     n = 3_000
+    W, lab, rewards = _walk_on_a_path(n)
+    res = harmonic_solve(W, lab, rewards, tol=1e-10)
+    assert res.solver == "ilu_gmres"
+    assert res.residual <= 1e-10
+    np.testing.assert_allclose(res.values, np.linspace(0.0, 1.0, n), atol=1e-6)
+
+
+def test_beyond_the_direct_limit_an_ill_conditioned_graph_gets_the_multigrid() -> None:
+    from rewardprop.solve import DIRECT_LIMIT
+
+    n = DIRECT_LIMIT + 5_000
     W, lab, rewards = _walk_on_a_path(n)
     res = harmonic_solve(W, lab, rewards, tol=1e-10)
     assert res.solver == "amg_gmres"
     assert res.residual <= 1e-10
-    np.testing.assert_allclose(res.values, np.linspace(0.0, 1.0, n), atol=1e-6)
+    np.testing.assert_allclose(res.values, np.linspace(0.0, 1.0, n), atol=1e-5)
+
+
+def test_the_incomplete_factors_solve_a_knn_graph_as_the_factorisation_does() -> None:
+    """On a k-NN graph of points in many dimensions (where the full LU fills), the ILU
+    path's answer is the direct one to the tolerance's accuracy."""
+    rng = np.random.default_rng(0)
+    n, k = 3_000, 16
+    X = rng.normal(size=(n, 20))
+    d2 = ((X[:, None, :] - X[None, :, :]) ** 2).sum(-1)
+    np.fill_diagonal(d2, np.inf)
+    nb = np.argsort(d2, axis=1)[:, :k]
+    w = np.exp(-np.take_along_axis(d2, nb, 1) / 10.0)
+    W = sp.csr_matrix(
+        ((w / w.sum(1, keepdims=True)).ravel(), (np.repeat(np.arange(n), k), nb.ravel())),
+        shape=(n, n),
+    )
+    lab = np.zeros(n, dtype=bool)
+    lab[rng.choice(n, 60, replace=False)] = True
+    rewards = np.where(lab, X[:, 0], 0.0)
+    direct = harmonic_solve(W, lab, rewards, solver="direct")
+    ilu = harmonic_solve(W, lab, rewards, solver="ilu_gmres", tol=1e-12)
+    assert ilu.solver == "ilu_gmres" and ilu.residual <= 1e-12
+    np.testing.assert_allclose(ilu.values, direct.values, atol=1e-8)
 
 
 def test_the_multigrid_solve_reproduces_bit_for_bit() -> None:
@@ -437,9 +474,9 @@ def test_a_graph_remembers_the_solver_that_reached_the_tolerance() -> None:
     W, lab, rewards = _walk_on_a_path()
     assert solve._solved_by(W) is None
     first = harmonic_solve(W, lab, rewards, tol=1e-10)
-    assert solve._solved_by(W) == first.solver == "amg_gmres"
+    assert solve._solved_by(W) == first.solver == "ilu_gmres"
     again = harmonic_solve(W, lab, rewards, tol=1e-10)
-    assert again.solver == "amg_gmres"
+    assert again.solver == "ilu_gmres"
     np.testing.assert_allclose(again.values, first.values, atol=1e-8)
     key = id(W)
     del W

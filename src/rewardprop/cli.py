@@ -236,7 +236,10 @@ def infer(
     norm: Annotated[str, typer.Option(help="p of the factor distance: 1, 1.5, 2, 2.5, inf")] = "2",
     f: Annotated[str, typer.Option(help="edge energy: linear or mlp")] = "linear",
     solver: Annotated[
-        str, typer.Option(help="auto, direct, gmres, bicgstab, fixed_point, torch_gmres")
+        str,
+        typer.Option(
+            help="auto, direct, gmres, ilu_gmres, amg_gmres, bicgstab, fixed_point, torch_gmres"
+        ),
     ] = "auto",
     exact: Annotated[
         bool, typer.Option(help="dense paper-faithful computation (small data)")

@@ -27,8 +27,19 @@ from rewardprop.seeding import NUMPY_RNG_LOCK
 
 F64 = npt.NDArray[np.float64]
 BoolArray = npt.NDArray[np.bool_]
-Solver = Literal["auto", "direct", "gmres", "amg_gmres", "bicgstab", "fixed_point", "torch_gmres"]
-SOLVERS = ("auto", "direct", "gmres", "amg_gmres", "bicgstab", "fixed_point", "torch_gmres")
+Solver = Literal[
+    "auto", "direct", "gmres", "ilu_gmres", "amg_gmres", "bicgstab", "fixed_point", "torch_gmres"
+]
+SOLVERS = (
+    "auto",
+    "direct",
+    "gmres",
+    "ilu_gmres",
+    "amg_gmres",
+    "bicgstab",
+    "fixed_point",
+    "torch_gmres",
+)
 #: edges lighter than this do not count as a path to a label: a set of nodes that escapes to
 #: the labels only through lighter edges makes the solve as ill-conditioned as 1 / weight
 EDGE_EPS = 1e-6
@@ -44,6 +55,18 @@ QUICK_GMRES_ITER = 300
 #: graphs of near one-hot rows (hammer 10k: half the rows put over 0.99 on one neighbour) it
 #: does not help (1,000 iterations to 1e-6) while the LU is cheap there (0.2 s, little fill)
 QUICK_AMG_ITER = 150
+#: below DIRECT_LIMIT, GMRES preconditioned by incomplete LU factors (SuperLU's ILUTP with
+#: these drop tolerances in turn, each given QUICK_ILU_ITER iterations; fill factor ILU_FILL;
+#: no pivoting: ``I - W_UU`` is an M-matrix, whose incomplete factors exist) comes before the
+#: multigrid and the full LU. On k-NN graphs in many dimensions the LU fills (humanoid-run 10k
+#: fold graphs: 1.2M-9.5M factor entries, 0.2-4.8 s each; quadruped-run 10k: 32M-37M, 18-21 s)
+#: where these factors hold 15k-1.3M: 18 of the stack's humanoid systems in 3.9 s instead of
+#: 37.6 s, quadruped's final solves in 3.5-4.1 s instead of 18-21 s. The coarse factors suit
+#: quadruped's graphs (36-38 iterations; 1e-5 needs 350-500 and a 3.6M fill), the fine ones
+#: the stack's residual solves on humanoid's (1e-3: 650-1,600 iterations, 1e-5: 50-150)
+ILU_DROP_TOLS = (1e-3, 1e-5)
+ILU_FILL = 10
+QUICK_ILU_ITER = 250
 #: up to this many unknowns "auto" factorises first: exact and cheap at any fill, where an
 #: iterative answer to a relative residual of 1e-8 can be off by far more on the
 #: near-disconnected small graphs of a few labels (condition numbers of 1e9)
@@ -382,6 +405,42 @@ def trap_preconditioner(A: FreeSystem) -> spla.LinearOperator | None:
     return spla.LinearOperator((m, m), matvec=apply, dtype=np.float64)
 
 
+#: the first attempts of "auto", each with a short iteration budget, and the solver each is
+QUICK = {"quick_gmres": "gmres", "quick_ilu": "ilu_gmres", "quick_amg": "amg_gmres"}
+
+
+def ilu_preconditioner(A: sp.csc_matrix, drop_tol: float) -> spla.LinearOperator | None:
+    """Incomplete LU factors of ``A = I - W_UU`` as a preconditioner (None where SuperLU finds
+    a zero pivot: the next solver answers)."""
+    try:
+        ilu = spla.spilu(A, drop_tol=drop_tol, fill_factor=ILU_FILL, diag_pivot_thresh=0.0)
+    except RuntimeError:
+        return None
+    return spla.LinearOperator(A.shape, ilu.solve, dtype=np.float64)
+
+
+def _ilu_gmres(A: FreeSystem, b: F64, tol: float, last_maxiter: int) -> tuple[F64, int] | None:
+    """GMRES preconditioned by incomplete LU factors, coarse ones first (ILU_DROP_TOLS), each
+    started from its factors' own answer ``M b``, not from the caller's start or a failed
+    attempt's: their errors lie along the near-closed sets, which the factors resolve slowly
+    (humanoid-run 10k: 2-3 iterations from ``M b``, 50-1,000 from one propagation step)."""
+    matrix = A.matrix().tocsc()
+    out: tuple[F64, int] | None = None
+    total = 0
+    bnorm = max(float(np.linalg.norm(b)), 1e-300)
+    for i, drop in enumerate(ILU_DROP_TOLS):
+        M = ilu_preconditioner(matrix, drop)
+        if M is None:
+            continue
+        limit = last_maxiter if i == len(ILU_DROP_TOLS) - 1 else QUICK_ILU_ITER
+        x, it = _krylov("gmres", A, b, np.asarray(M @ b), tol, limit, M=M)
+        total += it
+        out = (x, total)
+        if np.all(np.isfinite(x)) and np.linalg.norm(b - A @ x) <= tol * bnorm:
+            break
+    return out
+
+
 def amg_preconditioner(A: sp.csr_matrix) -> spla.LinearOperator:
     """One V-cycle of smoothed-aggregation multigrid (pyamg) for ``A = I - W_UU``.
 
@@ -467,12 +526,12 @@ def harmonic_solve(
         callers that count them over many solves, in threads, where catching warnings would
         change the process's global warning state under another thread's feet)
     solver : ``auto`` (GMRES for QUICK_GMRES_ITER iterations, preconditioned by an exact
-        solve on each near-closed set of nodes (:func:`trap_preconditioner`), then GMRES
-        preconditioned
-        by algebraic multigrid, then the direct factorisation up to DIRECT_LIMIT unknowns;
-        torch GMRES on CUDA), ``direct``, ``gmres``, ``amg_gmres``, ``bicgstab``,
-        ``fixed_point`` or ``torch_gmres``. Each solve's relative residual is checked; a
-        solver that misses ``tol`` by more than 100x is replaced by the next one.
+        solve on each near-closed set of nodes (:func:`trap_preconditioner`); then, up to
+        DIRECT_LIMIT unknowns, GMRES preconditioned by incomplete LU factors, by algebraic
+        multigrid, and the direct factorisation; beyond it GMRES preconditioned by algebraic
+        multigrid; torch GMRES on CUDA), ``direct``, ``gmres``, ``ilu_gmres``, ``amg_gmres``,
+        ``bicgstab``, ``fixed_point`` or ``torch_gmres``. Each solve's relative residual is
+        checked; a solver that misses ``tol`` by more than 100x is replaced by the next one.
     """
     if solver not in SOLVERS:
         raise InputError("solver", f"unknown solver {solver!r}", f"use one of {SOLVERS}")
@@ -520,8 +579,12 @@ def harmonic_solve(
         order = ["direct"]
     elif remembered == "amg_gmres":
         order = ["amg_gmres"]
+    elif remembered == "ilu_gmres" and m <= DIRECT_LIMIT:
+        order = ["quick_ilu", "direct"]
+    elif m <= DIRECT_LIMIT:
+        order = ["quick_gmres", "quick_ilu", "quick_amg", "direct"]
     else:
-        order = ["quick_gmres"] + (["quick_amg", "direct"] if m <= DIRECT_LIMIT else ["amg_gmres"])
+        order = ["quick_gmres", "amg_gmres"]
     for fallback_solver in ("amg_gmres", "gmres", "direct", "bicgstab"):
         if fallback_solver not in order:
             order.append(fallback_solver)
@@ -549,6 +612,11 @@ def harmonic_solve(
         elif name == "quick_gmres":
             M_traps = trap_preconditioner(A)
             x, it = _krylov("gmres", A, b, x_start, tol, QUICK_GMRES_ITER, M=M_traps)
+        elif name in ("ilu_gmres", "quick_ilu"):
+            got = _ilu_gmres(A, b, tol, QUICK_ILU_ITER if name == "quick_ilu" else maxiter)
+            if got is None:
+                continue
+            x, it = got
         elif name in ("amg_gmres", "quick_amg"):
             limit = QUICK_AMG_ITER if name == "quick_amg" else maxiter
             M = amg_preconditioner(A.matrix())
@@ -560,9 +628,9 @@ def harmonic_solve(
         else:
             x, it = _krylov(name, A, b, x_start, tol, maxiter)
         res = float(np.linalg.norm(b - A @ x) / bnorm) if np.all(np.isfinite(x)) else np.inf
-        if name in ("quick_gmres", "quick_amg"):
+        if name in QUICK:
             if res <= tol:
-                best = (res, x, "gmres" if name == "quick_gmres" else "amg_gmres", it)
+                best = (res, x, QUICK[name], it)
                 break
             # expected on ill-conditioned graphs: the next solver starts from here
             x_start = x if np.all(np.isfinite(x)) else x_start
