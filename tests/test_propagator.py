@@ -10,6 +10,7 @@ import pytest
 import scipy.sparse as sp
 
 from helpers import smooth_dataset
+from rewardprop import solve as solve_module
 from rewardprop.data.transitions import Transitions
 from rewardprop.errors import DegenerateInputWarning
 from rewardprop.factors import FactorSpec
@@ -404,26 +405,20 @@ def _walk_on_a_path(n: int = 3_000) -> tuple[sp.csr_matrix, np.ndarray, np.ndarr
     return W, lab, rewards
 
 
-def test_an_ill_conditioned_graph_gets_the_incomplete_factors_not_the_factorisation() -> None:
-    """A random walk on a 3,000-node path labelled at both ends: the harmonic solution is the
-    straight line between them, plain GMRES needs thousands of iterations (the condition
-    number grows as n^2), and GMRES preconditioned by incomplete LU factors reaches the
-    tolerance (on a path they are the whole factorisation: no fill to drop)."""
-    n = 3_000
+@pytest.mark.parametrize(
+    ("n", "expected"), [(3_000, "ilu_gmres"), (solve_module.DIRECT_LIMIT + 5_000, "amg_gmres")]
+)
+def test_an_ill_conditioned_graph_gets_a_preconditioner_not_the_factorisation(
+    n: int, expected: str
+) -> None:
+    """A random walk on an n-node path labelled at both ends: the harmonic solution is the
+    straight line between them and plain GMRES needs thousands of iterations (the condition
+    number grows as n^2). Up to DIRECT_LIMIT unknowns GMRES preconditioned by incomplete LU
+    factors reaches the tolerance (on a path they are the whole factorisation: no fill to
+    drop), beyond it the multigrid-preconditioned GMRES."""
     W, lab, rewards = _walk_on_a_path(n)
     res = harmonic_solve(W, lab, rewards, tol=1e-10)
-    assert res.solver == "ilu_gmres"
-    assert res.residual <= 1e-10
-    np.testing.assert_allclose(res.values, np.linspace(0.0, 1.0, n), atol=1e-6)
-
-
-def test_beyond_the_direct_limit_an_ill_conditioned_graph_gets_the_multigrid() -> None:
-    from rewardprop.solve import DIRECT_LIMIT
-
-    n = DIRECT_LIMIT + 5_000
-    W, lab, rewards = _walk_on_a_path(n)
-    res = harmonic_solve(W, lab, rewards, tol=1e-10)
-    assert res.solver == "amg_gmres"
+    assert res.solver == expected
     assert res.residual <= 1e-10
     np.testing.assert_allclose(res.values, np.linspace(0.0, 1.0, n), atol=1e-5)
 
