@@ -56,16 +56,20 @@ QUICK_GMRES_ITER = 300
 #: does not help (1,000 iterations to 1e-6) while the LU is cheap there (0.2 s, little fill)
 QUICK_AMG_ITER = 150
 #: below DIRECT_LIMIT, GMRES preconditioned by incomplete LU factors (SuperLU's ILUTP with
-#: these drop tolerances in turn, each given QUICK_ILU_ITER iterations; fill factor ILU_FILL;
-#: no pivoting: ``I - W_UU`` is an M-matrix, whose incomplete factors exist) comes before the
-#: multigrid and the full LU. On k-NN graphs in many dimensions the LU fills (humanoid-run 10k
-#: fold graphs: 1.2M-9.5M factor entries, 0.2-4.8 s each; quadruped-run 10k: 32M-37M, 18-21 s)
-#: where these factors hold 15k-1.3M: 18 of the stack's humanoid systems in 3.9 s instead of
-#: 37.6 s, quadruped's final solves in 3.5-4.1 s instead of 18-21 s. The coarse factors suit
-#: quadruped's graphs (36-38 iterations; 1e-5 needs 350-500 and a 3.6M fill), the fine ones
-#: the stack's residual solves on humanoid's (1e-3: 650-1,600 iterations, 1e-5: 50-150)
-ILU_DROP_TOLS = (1e-3, 1e-5)
+#: these drop tolerances in turn, fill factor ILU_FILL, no pivoting: ``I - W_UU`` is an
+#: M-matrix, whose incomplete factors exist) comes before the multigrid and the full LU. On
+#: k-NN graphs in many dimensions the LU fills (humanoid-run 10k fold graphs: 1.2M-9.5M factor
+#: entries, 0.2-4.8 s each; quadruped-run 10k: 32M-37M, 18-21 s) where these factors hold
+#: 0.1M-1.3M. The coarse factors suit quadruped's graphs (36-38 iterations; finer ones need
+#: 350-500 and fill 2.4M-3.6M), the fine ones the stack's residual solves on humanoid's
+#: (1e-3: 650-1,600 iterations, 1e-6: 31-41) and hammer's near one-hot rows (1e-6: 17-50).
+#: The coarse factors get ILU_COARSE_ITER iterations, the fine ones QUICK_ILU_ITER; a graph
+#: remembers the level that answered. Measured on the stack's solves at 10k (44 systems):
+#: humanoid 2.5 s for 18 (the LU 34 s), quadruped 4.7 s for 2 (41 s), hammer 10 s for 24
+#: from the coarse level each time (the LU 3.9 s: little fill there)
+ILU_DROP_TOLS = (1e-3, 1e-6)
 ILU_FILL = 10
+ILU_COARSE_ITER = 50
 QUICK_ILU_ITER = 250
 #: up to this many unknowns "auto" factorises first: exact and cheap at any fill, where an
 #: iterative answer to a relative residual of 1e-8 can be off by far more on the
@@ -169,19 +173,30 @@ class SolveResult:
 _SOLVED_BY: dict[int, str] = {}
 
 
+#: ... and, where that was ``ilu_gmres``, the level of ILU_DROP_TOLS that answered
+_ILU_LEVEL: dict[int, int] = {}
+
+
 def _solved_by(W: Any) -> str | None:
     return _SOLVED_BY.get(id(W))
 
 
-def _remember(W: Any, name: str) -> None:
+def _forget(key: int) -> None:
+    _SOLVED_BY.pop(key, None)
+    _ILU_LEVEL.pop(key, None)
+
+
+def _remember(W: Any, name: str, ilu_level: int | None = None) -> None:
     # by id (sparse matrices are unhashable), forgotten when W is collected
     key = id(W)
     if key not in _SOLVED_BY:
         try:
-            weakref.finalize(W, _SOLVED_BY.pop, key, None)
+            weakref.finalize(W, _forget, key)
         except TypeError:  # no weak references: nothing remembered
             return
     _SOLVED_BY[key] = name
+    if ilu_level is not None:
+        _ILU_LEVEL[key] = ilu_level
 
 
 def reaching_nodes(W: sp.csr_matrix, targets: BoolArray, min_weight: float = EDGE_EPS) -> BoolArray:
@@ -419,23 +434,28 @@ def ilu_preconditioner(A: sp.csc_matrix, drop_tol: float) -> spla.LinearOperator
     return spla.LinearOperator(A.shape, ilu.solve, dtype=np.float64)
 
 
-def _ilu_gmres(A: FreeSystem, b: F64, tol: float, last_maxiter: int) -> tuple[F64, int] | None:
-    """GMRES preconditioned by incomplete LU factors, coarse ones first (ILU_DROP_TOLS), each
-    started from its factors' own answer ``M b``, not from the caller's start or a failed
-    attempt's: their errors lie along the near-closed sets, which the factors resolve slowly
-    (humanoid-run 10k: 2-3 iterations from ``M b``, 50-1,000 from one propagation step)."""
+def _ilu_gmres(
+    A: FreeSystem, b: F64, tol: float, last_maxiter: int, start: int = 0
+) -> tuple[F64, int, int] | None:
+    """GMRES preconditioned by incomplete LU factors, from level ``start`` of ILU_DROP_TOLS on
+    (coarse first), each started from its factors' own answer ``M b``, not from the caller's
+    start or a failed attempt's: their errors lie along the near-closed sets, which the
+    factors resolve slowly (humanoid-run 10k: 2-3 iterations from ``M b``, 50-1,000 from one
+    propagation step). Returns the answer, the iterations over every level tried and the
+    level of the answer; None when no factors exist."""
     matrix = A.matrix().tocsc()
-    out: tuple[F64, int] | None = None
+    out: tuple[F64, int, int] | None = None
     total = 0
     bnorm = max(float(np.linalg.norm(b)), 1e-300)
-    for i, drop in enumerate(ILU_DROP_TOLS):
-        M = ilu_preconditioner(matrix, drop)
+    last = len(ILU_DROP_TOLS) - 1
+    for level in range(start, last + 1):
+        M = ilu_preconditioner(matrix, ILU_DROP_TOLS[level])
         if M is None:
             continue
-        limit = last_maxiter if i == len(ILU_DROP_TOLS) - 1 else QUICK_ILU_ITER
+        limit = last_maxiter if level == last else ILU_COARSE_ITER
         x, it = _krylov("gmres", A, b, np.asarray(M @ b), tol, limit, M=M)
         total += it
-        out = (x, total)
+        out = (x, total, level)
         if np.all(np.isfinite(x)) and np.linalg.norm(b - A @ x) <= tol * bnorm:
             break
     return out
@@ -596,6 +616,7 @@ def harmonic_solve(
     bnorm = max(float(np.linalg.norm(b)), 1e-300)
     best: tuple[float, F64, str, int] | None = None
     factor_nnz = 0
+    ilu_level = 0
     for name in order:
         if name == "direct" and m > 200_000 and solver != "direct":
             continue
@@ -613,10 +634,16 @@ def harmonic_solve(
             M_traps = trap_preconditioner(A)
             x, it = _krylov("gmres", A, b, x_start, tol, QUICK_GMRES_ITER, M=M_traps)
         elif name in ("ilu_gmres", "quick_ilu"):
-            got = _ilu_gmres(A, b, tol, QUICK_ILU_ITER if name == "quick_ilu" else maxiter)
+            got = _ilu_gmres(
+                A,
+                b,
+                tol,
+                QUICK_ILU_ITER if name == "quick_ilu" else maxiter,
+                _ILU_LEVEL.get(id(W), 0),
+            )
             if got is None:
                 continue
-            x, it = got
+            x, it, ilu_level = got
         elif name in ("amg_gmres", "quick_amg"):
             limit = QUICK_AMG_ITER if name == "quick_amg" else maxiter
             M = amg_preconditioner(A.matrix())
@@ -648,7 +675,7 @@ def harmonic_solve(
     assert best is not None
     res, x, name, it = best
     if solver == "auto" and res <= 100 * tol:
-        _remember(W, name)
+        _remember(W, name, ilu_level if name == "ilu_gmres" else None)
     if not np.isfinite(res) or res > 1e-3:
         raise RuntimeError(
             f"no solver reached a usable residual (best {res:.2e} with {name}); "
