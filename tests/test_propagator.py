@@ -423,27 +423,48 @@ def test_an_ill_conditioned_graph_gets_a_preconditioner_not_the_factorisation(
     np.testing.assert_allclose(res.values, np.linspace(0.0, 1.0, n), atol=1e-5)
 
 
-def test_the_incomplete_factors_solve_a_knn_graph_as_the_factorisation_does() -> None:
-    """On a k-NN graph of points in many dimensions (where the full LU fills), the ILU
-    path's answer is the direct one to the tolerance's accuracy."""
+def _knn_walk(n: int = 3_000, k: int = 16) -> tuple[sp.csr_matrix, np.ndarray, np.ndarray]:
+    """A random walk on the k-NN graph of n Gaussian points in 20 dimensions (where the full
+    LU fills) with sharp weights (near one-hot rows: ill-conditioned), 2 % of the nodes
+    labelled with their first coordinate."""
     rng = np.random.default_rng(0)
-    n, k = 3_000, 16
     X = rng.normal(size=(n, 20))
     d2 = ((X[:, None, :] - X[None, :, :]) ** 2).sum(-1)
     np.fill_diagonal(d2, np.inf)
     nb = np.argsort(d2, axis=1)[:, :k]
-    w = np.exp(-np.take_along_axis(d2, nb, 1) / 10.0)
-    W = sp.csr_matrix(
-        ((w / w.sum(1, keepdims=True)).ravel(), (np.repeat(np.arange(n), k), nb.ravel())),
-        shape=(n, n),
-    )
+    d2 = np.take_along_axis(d2, nb, 1)
+    w = np.exp(-(d2 - d2[:, :1]) / 0.1)
+    w /= w.sum(1, keepdims=True)
+    W = sp.csr_matrix((w.ravel(), (np.repeat(np.arange(n), k), nb.ravel())), shape=(n, n))
     lab = np.zeros(n, dtype=bool)
-    lab[rng.choice(n, 60, replace=False)] = True
-    rewards = np.where(lab, X[:, 0], 0.0)
-    direct = harmonic_solve(W, lab, rewards, solver="direct")
-    ilu = harmonic_solve(W, lab, rewards, solver="ilu_gmres", tol=1e-12)
+    lab[rng.choice(n, n // 50, replace=False)] = True
+    return W, lab, np.where(lab, X[:, 0], 0.0)
+
+
+def test_the_incomplete_factors_solve_a_knn_graph_as_the_factorisation_does() -> None:
+    W, lab, rewards = _knn_walk()
+    direct = harmonic_solve(W, lab, rewards, solver="direct", warn=False)
+    ilu = harmonic_solve(W, lab, rewards, solver="ilu_gmres", tol=1e-12, warn=False)
     assert ilu.solver == "ilu_gmres" and ilu.residual <= 1e-12
-    np.testing.assert_allclose(ilu.values, direct.values, atol=1e-8)
+    # a residual of 1e-12 on a graph this ill-conditioned leaves errors up to about 1e-7
+    np.testing.assert_allclose(ilu.values, direct.values, atol=1e-6)
+
+
+def test_the_fine_incomplete_factors_answer_where_the_coarse_ones_stall() -> None:
+    """On that graph neither plain GMRES nor the coarse factors reach a tolerance of 1e-12 in
+    their iterations: the fine factors answer, the graph remembers their level, and its next
+    solve starts there."""
+    W, lab, rewards = _knn_walk()
+    direct = harmonic_solve(W, lab, rewards, solver="direct", warn=False)
+    first = harmonic_solve(W, lab, rewards, tol=1e-12, solver="ilu_gmres", warn=False)
+    assert first.residual <= 1e-12
+    np.testing.assert_allclose(first.values, direct.values, atol=1e-6)
+    auto = harmonic_solve(W, lab, rewards, tol=1e-12, warn=False)
+    assert auto.solver == "ilu_gmres"
+    assert solve_module._ILU_LEVEL[id(W)] == len(solve_module.ILU_DROP_TOLS) - 1
+    again = harmonic_solve(W, lab, rewards, tol=1e-12, warn=False)
+    assert again.n_iter < auto.n_iter
+    np.testing.assert_allclose(again.values, auto.values, atol=1e-10)
 
 
 def test_the_multigrid_solve_reproduces_bit_for_bit() -> None:
@@ -474,11 +495,13 @@ def test_a_graph_remembers_the_solver_that_reached_the_tolerance() -> None:
     assert again.solver == "ilu_gmres"
     np.testing.assert_allclose(again.values, first.values, atol=1e-8)
     key = id(W)
+    # and the level of the incomplete factors that answered (a path has no fill: the coarse)
+    assert solve._ILU_LEVEL[key] == 0
     del W
     import gc
 
     gc.collect()
-    assert key not in solve._SOLVED_BY
+    assert key not in solve._SOLVED_BY and key not in solve._ILU_LEVEL
 
 
 def test_the_linear_energy_shortcut_equals_the_factor_distances() -> None:
