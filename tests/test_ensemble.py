@@ -32,8 +32,6 @@ def fast(**params: Any) -> StackedRewards:
     # the fixtures' next observations are a shifted copy with no bearing on the reward: these
     # tests were written for members without them (the default now uses them when present)
     params.setdefault("next_observations", False)
-    # and for K = 3 (``n_folds="auto"`` gives 5 below 500 labels: these fixtures have fewer)
-    params.setdefault("n_folds", 3)
     return StackedRewards(member_params=FAST, **params)
 
 
@@ -47,21 +45,6 @@ def fitted(data: tuple[Transitions, np.ndarray]) -> StackedRewards:
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
         return fast(random_state=1).fit(data[0])
-
-
-def test_auto_folds_are_five_below_500_labels(data: tuple[Transitions, np.ndarray]) -> None:
-    assert [ensemble.folds_for(n) for n in (30, 499, 500, 10_000)] == [5, 5, 3, 3]
-    assert StackedRewards().n_folds == "auto"
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore")
-        est = fast(n_folds="auto", refit_seeds=1, random_state=0).fit(data[0])
-    n_lab = int(data[0].labelled_mask.sum())
-    assert n_lab < 500 and est.n_folds_ == 5 and len(est.folds_) == 5
-    assert est.diagnostics_["n_folds"] == 5 and est.validation_["folds"] == 5
-    # every given reward in exactly one fold
-    np.testing.assert_array_equal(
-        np.sort(np.concatenate(est.folds_)), np.flatnonzero(data[0].labelled_mask)
-    )
 
 
 def test_default_method_is_registered() -> None:
@@ -297,9 +280,7 @@ def test_cli_end_to_end(tmp_path: Path, dataset: Path) -> None:
     assert res.exit_code == 0, res.output
     report = json.loads(rep.read_text())
     assert report["method"] == "StackedRewards"
-    assert (
-        report["validation"]["n"] == 90 and report["validation"]["folds"] == 5
-    )  # n_folds="auto": 90 labels
+    assert report["validation"]["n"] == 90 and report["validation"]["folds"] == 3
     res = runner.invoke(app, ["score", str(out), str(truth), "--json"])
     assert res.exit_code == 0, res.output
     scores = json.loads(res.output)

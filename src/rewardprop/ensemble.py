@@ -89,16 +89,6 @@ DEFAULT_MEMBERS = ("train", "mlp", "phi_gcn")
 #: below this many given rewards the folds are too small to weigh members: the first member
 #: is fitted alone
 MIN_LABELS = 30
-#: below this many given rewards ``n_folds="auto"`` uses FEW_LABELS_FOLDS folds, else 3
-FEW_LABELS = 500
-FEW_LABELS_FOLDS = 5
-
-
-def folds_for(n_labels: int) -> int:
-    """K for ``n_folds="auto"``: FEW_LABELS_FOLDS below FEW_LABELS given rewards, else 3."""
-    return FEW_LABELS_FOLDS if n_labels < FEW_LABELS else 3
-
-
 #: above this many transitions the first member is fitted alone: the stack's cost grows about
 #: linearly (dmc/cheetah-run: 35 s at 20k, 77 s at 40k on 2 cores, so about 95 s here;
 #: ``bench/results/default_accuracy.md``), while TRAIN alone meets the 1M scale limits
@@ -267,13 +257,9 @@ class StackedRewards(Estimator):
         ``+next``/``-next``; ``train/stop`` is TRAIN with its fit early-stopped on a hold-out
         of the labels it is given. The first TRAIN member's graph carries the ``stack_graph``
         candidate; without one that candidate is left out.
-    n_folds : int or "auto", default "auto"
+    n_folds : int, default 3
         K: each member is fitted K times, each with one fold of the given rewards hidden.
-        At least 3 (the nested estimate cross-validates among the other K-1 folds). "auto":
-        ``FEW_LABELS_FOLDS`` (5) below ``FEW_LABELS`` (500) given rewards, else 3: with few
-        labels, fold fits on 2/3 of them rank and weigh the members as they behave on far
-        fewer labels than the answer's refit sees (super learners' usual advice: more folds
-        for a smaller effective sample, Phillips et al. 2023); ``n_folds_`` is the K used.
+        At least 3 (the nested estimate cross-validates among the other K-1 folds).
     graph_residuals : bool, default True
         Whether the ``stack_graph`` candidate (the stack plus its residuals propagated on
         TRAIN's graph) competes.
@@ -339,7 +325,6 @@ class StackedRewards(Estimator):
     weights_ : member name to stacking weight, and ``"intercept"`` (for a stack)
     cv_mse_ : candidate to its K-fold cross-validated error on the given rewards
     folds_ : list of K arrays of the given rewards' indices, one per fold
-    n_folds_ : K (None when the stack was not run: ``degraded``)
     oof_ : (members, given rewards) each member's out-of-fold prediction of each given reward
         (in the order of the given rewards' indices); none depends on its own reward
     member_labels_seen_ : per member, per fold, the indices of the rewards its fit was given
@@ -355,7 +340,7 @@ class StackedRewards(Estimator):
 
     parameter_constraints: ClassVar[dict[str, list[Constraint]]] = {
         "members": [Check(_check_members, "a non-empty tuple of distinct names from METHODS")],
-        "n_folds": [*positive_int(3), Options(("auto",))],
+        "n_folds": positive_int(3),
         "graph_residuals": [BOOL],
         "train_subfolds": positive_int(1),
         "final": [Options(("bag", "refit", "mean"))],
@@ -376,7 +361,7 @@ class StackedRewards(Estimator):
     def __init__(
         self,
         members: Sequence[str] = DEFAULT_MEMBERS,
-        n_folds: int | str = "auto",
+        n_folds: int = 3,
         graph_residuals: bool = True,
         train_subfolds: int = 3,
         final: str = "refit",
@@ -465,7 +450,6 @@ class StackedRewards(Estimator):
         self.weights_: dict[str, float] = {}
         self.cv_mse_: dict[str, float] = {}
         self.folds_: list[IntArray] = []
-        self.n_folds_: int | None = None
         self.next_observations_ = (
             t.next_observations is not None
             if self.next_observations is None
@@ -499,8 +483,7 @@ class StackedRewards(Estimator):
         if reason is not None:
             return self._fit_alone(t, members[0], seed, reason, started)
 
-        K = folds_for(n_lab) if self.n_folds == "auto" else int(self.n_folds)
-        self.n_folds_ = K
+        K = int(self.n_folds)
         folds = [np.sort(f) for f in np.array_split(rng.permutation(np.flatnonzero(lab)), K)]
         self.folds_ = folds
         fold_of = np.full(len(t), -1, dtype=np.int64)
