@@ -47,6 +47,22 @@ def fitted(data: tuple[Transitions, np.ndarray]) -> StackedRewards:
         return fast(random_state=1).fit(data[0])
 
 
+def test_fold_seeds_average_the_networks_fold_fits_only(
+    data: tuple[Transitions, np.ndarray],
+) -> None:
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        one = fast(refit_seeds=1, random_state=0).fit(data[0])
+        two = fast(refit_seeds=1, fold_seeds=2, random_state=0).fit(data[0])
+    members = list(ensemble.DEFAULT_MEMBERS)
+    # one more fit per fold for each network member (mlp, phi_gcn), none for TRAIN
+    assert two.diagnostics_["fits"] == one.diagnostics_["fits"] + 3 * 2
+    t = members.index("train")
+    np.testing.assert_array_equal(two.oof_[t], one.oof_[t])
+    for name in ("mlp", "phi_gcn"):
+        assert not np.allclose(two.oof_[members.index(name)], one.oof_[members.index(name)])
+
+
 def test_default_method_is_registered() -> None:
     assert rewardprop.DEFAULT_METHOD == "stack"
     assert "stack" in METHODS
@@ -204,6 +220,7 @@ def test_seeds_reproduce(data: tuple[Transitions, np.ndarray], fitted: StackedRe
         ({"members": ("stack",)}, "members"),
         ({"n_folds": 2}, "n_folds"),
         ({"n_folds": 3.0}, "n_folds"),
+        ({"fold_seeds": 0}, "fold_seeds"),
         ({"graph_residuals": 1}, "graph_residuals"),
         ({"final": "best"}, "final"),
         ({"refit_seeds": 0}, "refit_seeds"),

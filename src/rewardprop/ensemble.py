@@ -281,6 +281,12 @@ class StackedRewards(Estimator):
         on its own (mean of 3 seeds over one seed): the MLP 0.78-0.93x, Phi_GCN 0.91-0.96x on
         hammer, window-open, push, cartpole-swingup and walker-walk; it costs
         ``refit_seeds - 1`` more fits of each of them (in threads).
+    fold_seeds : int, default 1
+        Each network member's fold fit is the mean of this many fits, seeded
+        ``random_state``, ``random_state + 1``, ... (each costs one more fit per fold), so
+        that the OOF errors weigh seed means as the refit is one. Measured at 1 % labels on
+        fish-swim, door-open, push, sweep-into and humanoid-run (3 masks each): 3 seeds gave
+        0.985x the MSE (geometric mean over 14 runs) at about 1.3x the cost: not the default.
     max_transitions : int or None, default 50000
         Above this many transitions only the first member is fitted (with its own held-out
         estimate), with a warning; None never degrades. That fit uses ``next_observations``
@@ -345,6 +351,7 @@ class StackedRewards(Estimator):
         "train_subfolds": positive_int(1),
         "final": [Options(("bag", "refit", "mean"))],
         "refit_seeds": positive_int(1),
+        "fold_seeds": positive_int(1),
         "max_transitions": [NONE, *positive_int(1)],
         "member_params": [
             NONE,
@@ -366,6 +373,7 @@ class StackedRewards(Estimator):
         train_subfolds: int = 3,
         final: str = "refit",
         refit_seeds: int = 3,
+        fold_seeds: int = 1,
         max_transitions: int | None = MAX_TRANSITIONS,
         member_params: dict[str, dict[str, Any]] | None = None,
         next_observations: bool | None = None,
@@ -381,6 +389,7 @@ class StackedRewards(Estimator):
         self.train_subfolds = train_subfolds
         self.final = final
         self.refit_seeds = refit_seeds
+        self.fold_seeds = fold_seeds
         self.max_transitions = max_transitions
         self.member_params = member_params
         self.next_observations = next_observations
@@ -516,6 +525,17 @@ class StackedRewards(Estimator):
             fold_fits = pool.submit(
                 [(name, views[k], seed) for k in range(K) for name in members], keep_warnings=True
             )
+            # the networks' fold fits as means over ``fold_seeds`` seeds, as their refits are
+            # means over ``refit_seeds``: the OOF errors then weigh what the answer uses
+            extra_jobs: list[tuple[str, Transitions, int]] = []
+            extra_at: dict[tuple[int, int], list[int]] = {}
+            for k in range(K):
+                for m, name in enumerate(members):
+                    if split_member(name)[0] in NETWORKS:
+                        for j in range(1, int(self.fold_seeds)):
+                            extra_at.setdefault((k, m), []).append(len(extra_jobs))
+                            extra_jobs.append((name, views[k], seed + j))
+            extra_fits = pool.submit(extra_jobs, keep_warnings=False)
             # the refits do not depend on the folds: their lanes queue behind the fold fits'
             # and go on beside the extra solves and the combination, for every member but the
             # graph member's TRAIN, whether or not the answer uses them
@@ -537,6 +557,7 @@ class StackedRewards(Estimator):
                 keep_warnings=False,
             )
             fits = fold_fits()
+            extra = extra_fits()
             slow = _slow_graph(
                 [fits[k * M + m][0] for k in range(K) for m in range(M) if is_train[m]]
             )
@@ -556,8 +577,16 @@ class StackedRewards(Estimator):
                 for m, name in enumerate(members):
                     est, fit_s, got = fits[k * M + m]
                     caught.extend(got)
+                    more = [extra[i] for i in extra_at.get((k, m), [])]
+                    fit_s += sum(r[1] for r in more)
                     seconds[f"fit {name}"] = seconds.get(f"fit {name}", 0.0) + fit_s
-                    values = np.asarray(est.transduction_, dtype=np.float64)
+                    values = np.mean(
+                        [
+                            np.asarray(e.transduction_, dtype=np.float64)
+                            for e, _, _ in [fits[k * M + m], *more]
+                        ],
+                        axis=0,
+                    )
                     seen[m].append(np.flatnonzero(est.labelled_))
                     oof[m, fold] = values[fold]
                     bag[m, ~lab] += values[~lab] / K
@@ -684,7 +713,7 @@ class StackedRewards(Estimator):
         seconds["total"] = time.perf_counter() - started
         self.diagnostics_.update(
             n_folds=K,
-            fits=K * M,
+            fits=K * M + len(extra_jobs),
             solves=n_solves,
             solves_with_unreachable=n_unreach,
             train_subfolds=self.train_subfolds,
