@@ -199,6 +199,13 @@ def targets(rows: list[dict[str, Any]]) -> list[str]:
 HISTORY = [
     "## What each change bought (1M row)",
     "",
+    "Session 14 (AMD EPYC, nothing else running; code 0139c34): below 20,000 unknowns, GMRES "
+    "preconditioned by incomplete LU factors (scipy's spilu, SuperLU ILUTP without pivoting; "
+    "drop tolerance 1e-3 for 50 iterations, then 1e-6) comes before the multigrid and the "
+    "sparse LU. Quadruped-run 10k: 127.9 s to 16.0 s (its final solve 18.0 s to 2.2 s in 38 "
+    "iterations, its five held-out folds 108.4 s to 12.0 s), the same MSE to 6 digits. The "
+    "1M and 10M rows are unchanged: their solves have far more than 20,000 unknowns.",
+    "",
     "Session 13 (AMD EPYC, nothing else running; rows with `code` 855dd94, the 10M row "
     "98d8a6e). Memory first, measured stage by stage on the 1M drawer-open input: the graph "
     "is searched 262,144 nodes at a time into (Z, k) energies and int32 neighbours, the "
