@@ -19,11 +19,24 @@ from scale import COLUMNS, TASK
 HARD_TARGETS = {100_000: (15.0, 1.5), 1_000_000: (120.0, 3.0)}
 
 #: what was measured on the hard rows that miss their targets, written next to them
+HAMMER_100K = ("metaworld/hammer-v3", 100_000)
 NOT_MET: dict[tuple[str, int], str] = {
     ("dmc/quadruped-run", 1_000_000): "0.3 s over the line, inside this VM's run-to-run "
     "spread (up to 25 %), so a tie, not a pass: the neighbour descent in 90 dimensions is 84 s "
     "of it (recall 0.966), the fit 17.6 s, the solve 9.6 s (100 iterations; 324 s with the "
     "multigrid before the trap preconditioner).",
+    HAMMER_100K: (
+        "13x over (28 varying columns, fewer than the target's 35, but still hard): the "
+        "solve is 172 s of it, 5,000 multigrid-preconditioned GMRES iterations to 5.5e-8. "
+        "TRAIN's weights on hammer are sharp (0.89 on one neighbour at the 90th percentile of "
+        "rows); over the edges above 0.01, 57,836 of the 89,486 unknowns form one strongly "
+        "connected set, and W_UU keeps 0.9999993 of the mass or more in 10 % of rows. Measured "
+        "on that system, none converged well: GMRES with the trap preconditioner 4.6e-6 after "
+        "300 iterations, 7.1e-8 after 3,000 (34 s); a basis of 200, 3.4e-7 after 1,000; "
+        "BiCGSTAB, 1e-7 after 3,000; incomplete LU factors 7-38 s and short of 1e-8 after 500; "
+        "pyamg with other smoothers or without prolongator smoothing, no better; the sparse "
+        "LU, over 300 s. The 1M row was not run."
+    ),
 }
 
 #: the paper's Discussion tables (dense graph on an RTX 3090), for comparison
