@@ -90,7 +90,8 @@ def test_sparse_with_full_k_equals_exact_mode() -> None:
 
 
 @pytest.mark.parametrize(
-    "solver", ["gmres", "ilu_gmres", "amg_gmres", "bicgstab", "fixed_point", "torch_gmres"]
+    "solver",
+    ["gmres", "lgmres", "ilu_gmres", "amg_gmres", "bicgstab", "fixed_point", "torch_gmres"],
 )
 def test_iterative_solvers_equal_direct(solver: str) -> None:
     t, _ = smooth_dataset(n=400, seed=4, label_ratio=0.15)

@@ -238,7 +238,8 @@ def infer(
     solver: Annotated[
         str,
         typer.Option(
-            help="auto, direct, gmres, ilu_gmres, amg_gmres, bicgstab, fixed_point, torch_gmres"
+            help="auto, direct, gmres, lgmres, ilu_gmres, amg_gmres, bicgstab, fixed_point, "
+            "torch_gmres"
         ),
     ] = "auto",
     exact: Annotated[

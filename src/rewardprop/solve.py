@@ -28,12 +28,21 @@ from rewardprop.seeding import NUMPY_RNG_LOCK
 F64 = npt.NDArray[np.float64]
 BoolArray = npt.NDArray[np.bool_]
 Solver = Literal[
-    "auto", "direct", "gmres", "ilu_gmres", "amg_gmres", "bicgstab", "fixed_point", "torch_gmres"
+    "auto",
+    "direct",
+    "gmres",
+    "lgmres",
+    "ilu_gmres",
+    "amg_gmres",
+    "bicgstab",
+    "fixed_point",
+    "torch_gmres",
 ]
 SOLVERS = (
     "auto",
     "direct",
     "gmres",
+    "lgmres",
     "ilu_gmres",
     "amg_gmres",
     "bicgstab",
@@ -71,6 +80,16 @@ ILU_DROP_TOLS = (1e-3, 1e-6)
 ILU_FILL = 10
 ILU_COARSE_ITER = 50
 QUICK_ILU_ITER = 250
+#: beyond DIRECT_LIMIT, when the first GMRES attempt stalls, LGMRES (restarted GMRES that keeps
+#: LGMRES_OUTER error approximations from earlier cycles, ``scipy.sparse.linalg.lgmres``) with
+#: the same trap preconditioner gets this many operator applications before the multigrid:
+#: restarted GMRES stagnates on graphs with a large near-closed set, where keeping the earlier
+#: directions does not (Meta-World hammer 100k, 89,486 unknowns, 57,836 of them in one
+#: strongly connected set over edges above 0.01: GMRES 7.1e-8 after 3,000 iterations, the
+#: multigrid's GMRES 5.5e-8 after 5,000 (172 s), LGMRES 1e-8 in 120 cycles, 33 s)
+QUICK_LGMRES_ITER = 5_000
+LGMRES_INNER = 30
+LGMRES_OUTER = 3
 #: up to this many unknowns "auto" factorises first: exact and cheap at any fill, where an
 #: iterative answer to a relative residual of 1e-8 can be off by far more on the
 #: near-disconnected small graphs of a few labels (condition numbers of 1e9)
@@ -421,7 +440,12 @@ def trap_preconditioner(A: FreeSystem) -> spla.LinearOperator | None:
 
 
 #: the first attempts of "auto", each with a short iteration budget, and the solver each is
-QUICK = {"quick_gmres": "gmres", "quick_ilu": "ilu_gmres", "quick_amg": "amg_gmres"}
+QUICK = {
+    "quick_gmres": "gmres",
+    "quick_lgmres": "lgmres",
+    "quick_ilu": "ilu_gmres",
+    "quick_amg": "amg_gmres",
+}
 
 
 def ilu_preconditioner(A: sp.csc_matrix, drop_tol: float) -> spla.LinearOperator | None:
@@ -498,6 +522,27 @@ def _krylov(
     def cb(_: object) -> None:
         count[0] += 1
 
+    if method == "lgmres":
+        calls = [0]
+
+        def apply(v: F64) -> F64:
+            calls[0] += 1
+            return np.asarray(A @ v)
+
+        op = spla.LinearOperator(A.shape, matvec=apply, dtype=np.float64)
+        x, _info = spla.lgmres(
+            op,
+            b,
+            x0=x0,
+            rtol=tol,
+            atol=0.0,
+            # scipy counts cycles; maxiter bounds the operator applications
+            maxiter=max(1, -(-maxiter // (LGMRES_INNER + LGMRES_OUTER))),
+            M=M,
+            inner_m=LGMRES_INNER,
+            outer_k=LGMRES_OUTER,
+        )
+        return np.asarray(x, dtype=np.float64), calls[0]
     if method == "gmres":
         x, _info = spla.gmres(
             A,
@@ -548,10 +593,12 @@ def harmonic_solve(
     solver : ``auto`` (GMRES for QUICK_GMRES_ITER iterations, preconditioned by an exact
         solve on each near-closed set of nodes (:func:`trap_preconditioner`); then, up to
         DIRECT_LIMIT unknowns, GMRES preconditioned by incomplete LU factors, by algebraic
-        multigrid, and the direct factorisation; beyond it GMRES preconditioned by algebraic
-        multigrid; torch GMRES on CUDA), ``direct``, ``gmres``, ``ilu_gmres``, ``amg_gmres``,
-        ``bicgstab``, ``fixed_point`` or ``torch_gmres``. Each solve's relative residual is
-        checked; a solver that misses ``tol`` by more than 100x is replaced by the next one.
+        multigrid, and the direct factorisation; beyond it LGMRES with the same
+        preconditioner for QUICK_LGMRES_ITER operator applications, then GMRES preconditioned
+        by algebraic multigrid; torch GMRES on CUDA), ``direct``, ``gmres``, ``lgmres``,
+        ``ilu_gmres``, ``amg_gmres``, ``bicgstab``, ``fixed_point`` or ``torch_gmres``. Each
+        solve's relative residual is checked; a solver that misses ``tol`` by more than 100x
+        is replaced by the next one.
     """
     if solver not in SOLVERS:
         raise InputError("solver", f"unknown solver {solver!r}", f"use one of {SOLVERS}")
@@ -603,8 +650,10 @@ def harmonic_solve(
         order = ["quick_ilu", "direct"]
     elif m <= DIRECT_LIMIT:
         order = ["quick_gmres", "quick_ilu", "quick_amg", "direct"]
+    elif remembered == "lgmres":
+        order = ["quick_lgmres", "amg_gmres"]
     else:
-        order = ["quick_gmres", "amg_gmres"]
+        order = ["quick_gmres", "quick_lgmres", "amg_gmres"]
     for fallback_solver in ("amg_gmres", "gmres", "direct", "bicgstab"):
         if fallback_solver not in order:
             order.append(fallback_solver)
@@ -617,6 +666,14 @@ def harmonic_solve(
     best: tuple[float, F64, str, int] | None = None
     factor_nnz = 0
     ilu_level = 0
+    built: list[spla.LinearOperator | None] = []
+
+    def traps() -> spla.LinearOperator | None:
+        # built once per solve, shared by the GMRES and LGMRES attempts
+        if not built:
+            built.append(trap_preconditioner(A))
+        return built[0]
+
     for name in order:
         if name == "direct" and m > 200_000 and solver != "direct":
             continue
@@ -631,8 +688,11 @@ def harmonic_solve(
                 x = np.asarray(lu.solve(b), dtype=np.float64)
                 factor_nnz = int(lu.L.nnz + lu.U.nnz)
         elif name == "quick_gmres":
-            M_traps = trap_preconditioner(A)
+            M_traps = traps()
             x, it = _krylov("gmres", A, b, x_start, tol, QUICK_GMRES_ITER, M=M_traps)
+        elif name in ("lgmres", "quick_lgmres"):
+            limit = QUICK_LGMRES_ITER if name == "quick_lgmres" else maxiter
+            x, it = _krylov("lgmres", A, b, x_start, tol, limit, M=traps())
         elif name in ("ilu_gmres", "quick_ilu"):
             got = _ilu_gmres(
                 A,
