@@ -14,7 +14,7 @@ import warnings
 import weakref
 from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Any, Literal
+from typing import Any, Literal, get_args
 
 import numpy as np
 import numpy.typing as npt
@@ -38,17 +38,7 @@ Solver = Literal[
     "fixed_point",
     "torch_gmres",
 ]
-SOLVERS = (
-    "auto",
-    "direct",
-    "gmres",
-    "lgmres",
-    "ilu_gmres",
-    "amg_gmres",
-    "bicgstab",
-    "fixed_point",
-    "torch_gmres",
-)
+SOLVERS: tuple[str, ...] = get_args(Solver)
 #: edges lighter than this do not count as a path to a label: a set of nodes that escapes to
 #: the labels only through lighter edges makes the solve as ill-conditioned as 1 / weight
 EDGE_EPS = 1e-6
