@@ -26,16 +26,17 @@ NOT_MET: dict[tuple[str, int], str] = {
     "of it (recall 0.966), the fit 17.6 s, the solve 9.6 s (100 iterations; 324 s with the "
     "multigrid before the trap preconditioner).",
     HAMMER_100K: (
-        "13x over (28 varying columns, fewer than the target's 35, but still hard): the "
-        "solve is 172 s of it, 5,000 multigrid-preconditioned GMRES iterations to 5.5e-8. "
-        "TRAIN's weights on hammer are sharp (0.89 on one neighbour at the 90th percentile of "
-        "rows); over the edges above 0.01, 57,836 of the 89,486 unknowns form one strongly "
-        "connected set, and W_UU keeps 0.9999993 of the mass or more in 10 % of rows. Measured "
-        "on that system, none converged well: GMRES with the trap preconditioner 4.6e-6 after "
-        "300 iterations, 7.1e-8 after 3,000 (34 s); a basis of 200, 3.4e-7 after 1,000; "
-        "BiCGSTAB, 1e-7 after 3,000; incomplete LU factors 7-38 s and short of 1e-8 after 500; "
-        "pyamg with other smoothers or without prolongator smoothing, no better; the sparse "
-        "LU, over 300 s. The 1M row was not run."
+        "2.7x over (28 varying columns, fewer than the target's 35, but still hard): the "
+        "solve is 25 s of it, 2,667 LGMRES operator applications. TRAIN's weights on hammer "
+        "are sharp (a tenth of the rows put 0.89 or more on one neighbour); over the edges "
+        "above 0.01, 57,836 of the 89,486 unknowns form one strongly connected set, and W_UU "
+        "keeps 0.9999993 of the mass or more in a tenth of the rows. Before LGMRES (code "
+        "4898e45) the row took 201.3 s, 172.5 s of it in 5,000 multigrid-preconditioned GMRES "
+        "iterations to 5.5e-8. Measured on that system: GMRES with the trap preconditioner "
+        "7.1e-8 after 3,000 iterations (34 s); a basis of 200, 3.4e-7 after 1,000; BiCGSTAB "
+        "1e-7 after 3,000; incomplete LU factors 7-38 s and short of 1e-8 after 500; pyamg "
+        "with other smoothers or without prolongator smoothing, no better; the sparse LU, "
+        "over 300 s; LGMRES with the multigrid, 1.6e-8 in 40 s."
     ),
 }
 
