@@ -20,6 +20,7 @@ HARD_TARGETS = {100_000: (15.0, 1.5), 1_000_000: (120.0, 3.0)}
 
 #: what was measured on the hard rows that miss their targets, written next to them
 HAMMER_100K = ("metaworld/hammer-v3", 100_000)
+HAMMER_1M = ("metaworld/hammer-v3", 1_000_000)
 NOT_MET: dict[tuple[str, int], str] = {
     ("dmc/quadruped-run", 1_000_000): "0.3 s over the line, inside this VM's run-to-run "
     "spread (up to 25 %), so a tie, not a pass: the neighbour descent in 90 dimensions is 84 s "
@@ -37,6 +38,12 @@ NOT_MET: dict[tuple[str, int], str] = {
         "1e-7 after 3,000; incomplete LU factors 7-38 s and short of 1e-8 after 500; pyamg "
         "with other smoothers or without prolongator smoothing, no better; the sparse LU, "
         "over 300 s; LGMRES with the multigrid, 1.6e-8 in 40 s."
+    ),
+    HAMMER_1M: (
+        "5x over: the solve is 499 s of it, 3,193 LGMRES operator applications with the trap "
+        "preconditioner to 1e-8 (the same near-closed structure as at 100k, ten times "
+        "bigger); the graph search 43 s, the fit 19 s, the held-out folds 33 s. Not fixed "
+        "(see the 100k row)."
     ),
 }
 
