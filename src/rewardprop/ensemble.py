@@ -578,13 +578,11 @@ class StackedRewards(Estimator):
                     est, fit_s, got = fits[k * M + m]
                     caught.extend(got)
                     more = [extra[i] for i in extra_at.get((k, m), [])]
-                    fit_s += sum(r[1] for r in more)
+                    more_ests = [e for e, _, _ in more]
+                    fit_s += sum(secs for _, secs, _ in more)
                     seconds[f"fit {name}"] = seconds.get(f"fit {name}", 0.0) + fit_s
                     values = np.mean(
-                        [
-                            np.asarray(e.transduction_, dtype=np.float64)
-                            for e, _, _ in [fits[k * M + m], *more]
-                        ],
+                        [np.asarray(e.transduction_, dtype=np.float64) for e in (est, *more_ests)],
                         axis=0,
                     )
                     seen[m].append(np.flatnonzero(est.labelled_))

@@ -126,10 +126,11 @@ class RewardPropagator(Estimator):
     f : {"linear", "mlp"}, default "linear"
         The edge energy: ``sum_f theta_f rho_f^2`` or a Linear-ReLU-Linear network.
     solver : str, default "auto"
-        One of ``rewardprop.solve.SOLVERS``: "auto", "direct", "gmres", "ilu_gmres",
-        "amg_gmres", "bicgstab", "fixed_point", "torch_gmres".
-        See :func:`rewardprop.solve.harmonic_solve`; "auto" adds an incomplete LU (up to
-        ``DIRECT_LIMIT`` unknowns) or a multigrid preconditioner (pyamg) when GMRES stalls.
+        One of ``rewardprop.solve.SOLVERS``: "auto", "direct", "gmres", "lgmres",
+        "ilu_gmres", "amg_gmres", "bicgstab", "fixed_point", "torch_gmres".
+        See :func:`rewardprop.solve.harmonic_solve`; when GMRES stalls "auto" adds incomplete
+        LU factors (up to ``DIRECT_LIMIT`` unknowns) or LGMRES (beyond it), then a multigrid
+        preconditioner (pyamg).
     exact : bool, default False
         Dense, paper-faithful computation (a full Z x Z graph); for small Z and as a test oracle.
     slice_size : int or None

@@ -9,6 +9,7 @@ counted, and then held fixed like labels while the rest is solved.
 
 from __future__ import annotations
 
+import functools
 import itertools
 import warnings
 import weakref
@@ -513,10 +514,9 @@ def _krylov(
         count[0] += 1
 
     if method == "lgmres":
-        calls = [0]
-
+        # scipy's lgmres calls back once per cycle: count the operator applications instead
         def apply(v: F64) -> F64:
-            calls[0] += 1
+            count[0] += 1
             return np.asarray(A @ v)
 
         op = spla.LinearOperator(A.shape, matvec=apply, dtype=np.float64)
@@ -532,7 +532,7 @@ def _krylov(
             inner_m=LGMRES_INNER,
             outer_k=LGMRES_OUTER,
         )
-        return np.asarray(x, dtype=np.float64), calls[0]
+        return np.asarray(x, dtype=np.float64), count[0]
     if method == "gmres":
         x, _info = spla.gmres(
             A,
@@ -656,13 +656,8 @@ def harmonic_solve(
     best: tuple[float, F64, str, int] | None = None
     factor_nnz = 0
     ilu_level = 0
-    built: list[spla.LinearOperator | None] = []
-
-    def traps() -> spla.LinearOperator | None:
-        # built once per solve, shared by the GMRES and LGMRES attempts
-        if not built:
-            built.append(trap_preconditioner(A))
-        return built[0]
+    # built once per solve, shared by the GMRES and LGMRES attempts
+    traps = functools.cache(functools.partial(trap_preconditioner, A))
 
     for name in order:
         if name == "direct" and m > 200_000 and solver != "direct":
@@ -678,8 +673,7 @@ def harmonic_solve(
                 x = np.asarray(lu.solve(b), dtype=np.float64)
                 factor_nnz = int(lu.L.nnz + lu.U.nnz)
         elif name == "quick_gmres":
-            M_traps = traps()
-            x, it = _krylov("gmres", A, b, x_start, tol, QUICK_GMRES_ITER, M=M_traps)
+            x, it = _krylov("gmres", A, b, x_start, tol, QUICK_GMRES_ITER, M=traps())
         elif name in ("lgmres", "quick_lgmres"):
             limit = QUICK_LGMRES_ITER if name == "quick_lgmres" else maxiter
             x, it = _krylov("lgmres", A, b, x_start, tol, limit, M=traps())
