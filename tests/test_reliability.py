@@ -223,6 +223,30 @@ def test_ctrl_c_at_any_moment_is_one_line_and_leaves_nothing(
     assert _leftovers(tmp_path) == []
 
 
+def test_a_ctrl_c_swallowed_by_a_callback_is_delivered_again() -> None:
+    """A SIGINT landing in a weakref callback (as in the import system's module-lock callback
+    during start-up) is swallowed by Python: the entry point's hook raises it again, silently."""
+    code = (
+        "import time, weakref\n"
+        "from rewardprop._entry import _keep_interrupts\n"
+        "_keep_interrupts()\n"
+        "class A: pass\n"
+        "def cb(_):\n"
+        "    raise KeyboardInterrupt\n"
+        "a = A(); r = weakref.ref(a, cb); del a\n"
+        "try:\n"
+        "    for _ in range(500):\n"
+        "        time.sleep(0.01)\n"
+        "    print('lost')\n"
+        "except KeyboardInterrupt:\n"
+        "    print('delivered')\n"
+    )
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                         timeout=60, preexec_fn=_default_sigint)  # fmt: skip
+    assert out.stdout.strip() == "delivered", (out.stdout, out.stderr)
+    assert "Exception ignored" not in out.stderr, out.stderr
+
+
 @pytest.mark.slow
 def test_killed_runs_leave_no_output_and_a_rerun_cleans_up(tmp_path: Path, big: Path) -> None:
     """SIGKILL at several moments (start-up, mid-fit, the instant the temporary output
