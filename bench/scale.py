@@ -45,17 +45,17 @@ def pool_episodes(task: str, size: int) -> int:
 
 
 def pool_path(task: str = TASK, episodes: int = POOL_EPISODES) -> Path:
-    if task == TASK:  # the name of the committed rows' pool
-        return HERE / "data" / f"scale_pool_{POOL_EPISODES}ep.npz"
+    if task == TASK:  # the names of the committed rows' pools
+        return HERE / "data" / f"scale_pool_{episodes}ep.npz"
     return HERE / "data" / f"scale_pool_{task.replace('/', '_')}_{episodes}ep.npz"
 
 
 def find_pool(task: str, size: int) -> Path:
     """The smallest existing pool of ``task`` with at least ``size`` transitions, else the
-    path of a new one."""
+    path of a new one (beyond 1M: the pool joined from 1M chunks)."""
+    chunks = pool_chunks(task, size)
     if task == TASK:
-        chunks = pool_chunks(size)
-        return pool_path() if chunks <= 1 else big_pool_path(chunks)
+        return pool_path() if chunks <= 1 else big_pool_path(task, chunks)
     steps = episode_steps(task)
     found = sorted(
         (int(p.stem.rsplit("_", 1)[1].removesuffix("ep")), p)
@@ -64,35 +64,47 @@ def find_pool(task: str, size: int) -> Path:
     for episodes, path in found:
         if episodes * steps >= size:
             return path
+    if chunks > 1:
+        return big_pool_path(task, chunks)
     return pool_path(task, pool_episodes(task, size))
 
 
-def pool_chunks(size: int) -> int:
-    """Pools of 2,000 drawer-open episodes needed for ``size`` transitions."""
-    return -(-size // (POOL_EPISODES * episode_steps(TASK)))
+#: transitions per chunk of a pool beyond 1M (drawer-open: its committed 2,000 episodes)
+CHUNK = 1_000_000
 
 
-def big_pool_path(chunks: int) -> Path:
-    """drawer-open's pool beyond 1M: ``chunks`` pools of 2,000 episodes, seeds 0, 1, ..."""
-    return HERE / "data" / f"scale_pool_{chunks * POOL_EPISODES}ep.npz"
+def chunk_episodes(task: str) -> int:
+    return CHUNK // episode_steps(task)
 
 
-def chunk_path(seed: int) -> Path:
-    """Chunk ``seed`` of a big drawer-open pool; chunk 0 is the committed rows' 1M pool."""
+def pool_chunks(task: str, size: int) -> int:
+    """Chunks of 1M transitions needed for ``size`` transitions."""
+    return -(-size // (chunk_episodes(task) * episode_steps(task)))
+
+
+def big_pool_path(task: str, chunks: int) -> Path:
+    """A pool beyond 1M: ``chunks`` chunks of 1M transitions, seeds 0, 1, ..."""
+    return pool_path(task, chunks * chunk_episodes(task))
+
+
+def chunk_path(task: str, seed: int) -> Path:
+    """Chunk ``seed`` of a task's big pool; chunk 0 is its 1M pool (seed 0)."""
+    episodes = chunk_episodes(task)
     if seed == 0:
-        return pool_path()
-    return HERE / "data" / "scale_chunks" / f"drawer-open-v3_{POOL_EPISODES}ep_seed{seed}.npz"
+        return pool_path(task, episodes)
+    name = task.split("/")[-1]
+    return HERE / "data" / "scale_chunks" / f"{name}_{episodes}ep_seed{seed}.npz"
 
 
-def make_chunks(chunks: int) -> None:
-    """Generate the missing chunks ``0 .. chunks-1`` of drawer-open's big pool, resumably:
-    each chunk is written atomically when done, and a chunk another process is making (its
+def make_chunks(task: str, chunks: int) -> None:
+    """Generate the missing chunks ``0 .. chunks-1`` of a task's big pool, resumably: each
+    chunk is written atomically when done, and a chunk another process is making (its
     ``.lock`` exists) is skipped, so two processes can share the work on two cores."""
     from rewardprop.data.io import write_dataset
     from rewardprop.envs import make_dataset
 
     for seed in range(chunks):
-        path = chunk_path(seed)
+        path = chunk_path(task, seed)
         lock = path.with_suffix(".lock")
         if path.exists():
             continue
@@ -103,25 +115,25 @@ def make_chunks(chunks: int) -> None:
             continue
         try:
             t0 = time.perf_counter()
-            write_dataset(make_dataset(TASK, POOL_EPISODES, seed=seed), path)
+            write_dataset(make_dataset(task, chunk_episodes(task), seed=seed), path)
             print(f"chunk {seed}: {time.perf_counter() - t0:.0f} s", flush=True)
         finally:
             lock.unlink()
 
 
-def join_chunks(chunks: int) -> Path:
+def join_chunks(task: str, chunks: int) -> Path:
     """The big pool: its chunks one after another (episodes stay whole)."""
     from dataclasses import replace
 
     from rewardprop.data.io import read_dataset, write_dataset
 
-    path = big_pool_path(chunks)
+    path = big_pool_path(task, chunks)
     if path.exists():
         return path
-    missing = [s for s in range(chunks) if not chunk_path(s).exists()]
+    missing = [s for s in range(chunks) if not chunk_path(task, s).exists()]
     if missing:
         raise SystemExit(f"chunks {missing} of {path.name} are missing: run --pool-only")
-    parts = [read_dataset(chunk_path(s)) for s in range(chunks)]
+    parts = [read_dataset(chunk_path(task, s)) for s in range(chunks)]
     joined = {f: np.concatenate([np.asarray(getattr(p, f)) for p in parts]) for f in CORE_FIELDS}
     write_dataset(replace(parts[0], **joined, labelled=None, extras={}, layouts={}), path)
     return path
@@ -132,10 +144,10 @@ def make_pool(task: str = TASK, size: int = 1_000_000) -> Path:
     from rewardprop.envs import make_dataset
 
     path = find_pool(task, size)
-    if task == TASK and path != pool_path():
-        chunks = pool_chunks(size)
-        make_chunks(chunks)
-        return join_chunks(chunks)
+    chunks = pool_chunks(task, size)
+    if chunks > 1 and path == big_pool_path(task, chunks):
+        make_chunks(task, chunks)
+        return join_chunks(task, chunks)
     if not path.exists():
         path.parent.mkdir(exist_ok=True)
         t0 = time.perf_counter()
@@ -244,7 +256,7 @@ def main() -> None:
     ap.add_argument(
         "--pool-only",
         action="store_true",
-        help="only generate the pool (drawer-open beyond 1M: run twice to use two cores)",
+        help="only generate the pool (beyond 1M its chunks: run twice to use two cores)",
     )
     ap.add_argument("--one", nargs=2, metavar=("Z", "MODE"), help=argparse.SUPPRESS)
     ap.add_argument("--report-only", action="store_true", help="rewrite md/png from the CSV")
@@ -259,8 +271,8 @@ def main() -> None:
         row = run_one(args.task, int(args.one[0]), args.one[1], args.threads, work)
         emit_result(row)
         return
-    if args.pool_only and args.task == TASK and pool_chunks(max(args.sizes)) > 1:
-        make_chunks(pool_chunks(max(args.sizes)))
+    if args.pool_only and pool_chunks(args.task, max(args.sizes)) > 1:
+        make_chunks(args.task, pool_chunks(args.task, max(args.sizes)))
         return
     make_pool(args.task, max(args.sizes))
     if args.pool_only:

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import hashlib
 import numbers
 import time
 import warnings
@@ -58,6 +59,7 @@ from rewardprop.validation import (
     HeldOut,
     HeldOutPredictions,
     Validation,
+    choose_prior,
     hold_out,
     solve_folds,
 )
@@ -69,6 +71,16 @@ SCALE_GRID = SEARCH_SCALES
 #: the held-out folds estimate an MSE; a 1e-6 relative residual moves it by far less than
 #: its sampling error
 VALIDATION_TOL = 1e-6
+#: prior predictions kept per fit (the final solve's and each validation fold's)
+PRIOR_MEMO = 8
+#: the weights of the inductive prior that ``prior_weight="auto"`` chooses from by held-out
+#: error (0, the plain harmonic solution, is not among them: on the study's 15 datasets, mask
+#: 0, 10 % and 1 % labels, it had the highest MSE of 0, 0.001, 0.01 and 0.1 on all 30, and on
+#: graphs with near-closed sets it is the one whose solve costs minutes;
+#: ``bench/results/prior_lead.md``)
+PRIOR_WEIGHTS = (0.01, 0.1, 0.3, 0.6)
+#: ``prior_weight="auto"`` without held-out labels to choose by
+PRIOR_UNCHOSEN = 0.1
 
 Progress = Callable[[str], None]
 
@@ -101,6 +113,7 @@ PARAMETERS: dict[str, list[Constraint]] = {
     "next_observations": [BOOL],
     "episode_edges": [BOOL],
     "scale_search": [BOOL],
+    "prior_weight": [Options(("auto",)), Interval(numbers.Real, 0.0, 1.0, closed="left")],
     "factor_weights": [
         NONE,
         Types((dict,)),
@@ -133,6 +146,16 @@ class RewardPropagator(Estimator):
         preconditioner (pyamg).
     exact : bool, default False
         Dense, paper-faithful computation (a full Z x Z graph); for small Z and as a test oracle.
+    prior_weight : float in [0, 1) or "auto", default 0
+        Weight eta of each unlabelled node's link to its inductive prediction (the learned
+        energy's softmax over its k nearest labelled nodes), the "dongle" of Zhu, Ghahramani
+        and Lafferty (2003, section 6): the solve becomes ``(I - (1 - eta) W_UU) R_U =
+        (1 - eta) W_UL R_L + eta g_U`` (:func:`rewardprop.solve.harmonic_solve`). 0 is the
+        paper's harmonic solution. Any eta > 0 bounds the system's condition number by about
+        2 / eta, so graphs with sharp learned weights no longer cost thousands of iterations.
+        "auto" picks eta from ``PRIOR_WEIGHTS`` by the held-out folds' MSE (each fold's prior
+        from the labels it keeps), and the estimate scores each fold with the weight chosen on
+        the other folds.
     slice_size : int or None
         The paper's sequential slices: solve each run of ``slice_size`` transitions on its own.
     validation_fraction : float, default 0.2
@@ -182,7 +205,9 @@ class RewardPropagator(Estimator):
     residual_ : float
         Relative residual of the final solve.
     n_unreachable_ : int
-        Unlabelled nodes with no path to a label (given the fallback).
+        Unlabelled nodes with no path to a label (given the fallback; 0 with a prior).
+    prior_weight_ : float
+        The prior weight used (``prior_weight``, or the one "auto" chose).
     factor_nnz_ : int
         Non-zeros of the final solve's sparse LU factors (0 when an iterative solver answered).
     graph_ : scipy.sparse.csr_matrix of shape (Z, Z) or None
@@ -213,6 +238,7 @@ class RewardPropagator(Estimator):
         next_observations: bool = False,
         episode_edges: bool = False,
         scale_search: bool = False,
+        prior_weight: float | str = 0.0,
         factor_weights: dict[str, float] | np.ndarray | None = None,
         random_state: int | None = 0,
         device: str = "auto",
@@ -234,6 +260,7 @@ class RewardPropagator(Estimator):
         self.next_observations = next_observations
         self.episode_edges = episode_edges
         self.scale_search = scale_search
+        self.prior_weight = prior_weight
         self.factor_weights = factor_weights
         self.random_state = random_state
         self.device = device
@@ -326,6 +353,7 @@ class RewardPropagator(Estimator):
         self.n_iter_ = 0
         self.residual_ = 0.0
         self.n_unreachable_ = 0
+        self.prior_weight_ = 0.0 if self.prior_weight == "auto" else float(self.prior_weight)
         self.factor_nnz_ = 0
         self.graph_: sp.csr_matrix | None = None
         self.nearest_: npt.NDArray[np.int32] | None = None
@@ -378,12 +406,23 @@ class RewardPropagator(Estimator):
     def _fallback(
         self, model: EdgeModel, X: np.ndarray, rewards: F64
     ) -> Callable[[BoolArray, BoolArray], F64]:
-        """Inductive prediction of unreachable ``nodes`` from the labelled nodes alone."""
+        """Inductive prediction of ``nodes`` (the unreachable ones, or with a prior every free
+        one) from the labelled nodes alone; the last few answers are kept, since the prior
+        weights of "auto" solve the same folds with the same priors."""
+        memo: dict[bytes, F64] = {}
 
         def predict(lab: BoolArray, nodes: BoolArray) -> F64:
+            key = hashlib.blake2b(np.packbits(lab).tobytes() + np.packbits(nodes).tobytes())
+            found = memo.get(key.digest())
+            if found is not None:
+                return found.copy()
             lab_idx = np.flatnonzero(lab)
             k = min(self.k, lab_idx.size)
-            return model.predict(X[nodes], X[lab_idx], rewards[lab_idx], k=k)
+            out = model.predict(X[nodes], X[lab_idx], rewards[lab_idx], k=k)
+            if len(memo) >= PRIOR_MEMO:
+                memo.pop(next(iter(memo)))
+            memo[key.digest()] = out
+            return out.copy()
 
         return predict
 
@@ -441,17 +480,41 @@ class RewardPropagator(Estimator):
         self.diagnostics_["scale"] = scale
         del parts  # the candidate energies and indices: 16 bytes per edge, not needed again
         fallback = self._fallback(model, X, rewards)
+        folds = held.folds(self.validation_folds)
+        val_tol = max(self.tol, VALIDATION_TOL)
+        val: dict[str, Any] | None = None
+        if self.prior_weight == "auto":
+            eta = PRIOR_UNCHOSEN
+            if folds:
+                with self._stage("prior search"):
+                    found = {
+                        w: solve_folds(
+                            graph, folds, lab, rewards, fallback, None, searched, val_tol, w
+                        )
+                        for w in PRIOR_WEIGHTS
+                    }
+                eta, val, nested = choose_prior(found)
+                self.diagnostics_["prior_search"] = {
+                    "mse": {
+                        w: float(np.mean((f["pred"] - f["truth"]) ** 2)) for w, f in found.items()
+                    },
+                    "chosen": eta,
+                    "nested": nested,
+                }
+        else:
+            eta = float(self.prior_weight)
         with self._stage("solve"):
-            res_final = graph.solve(lab, rewards, fallback)
+            res_final = graph.solve(lab, rewards, fallback, prior_weight=eta)
         values = res_final.values
         values[lab] = rewards[lab]
-        with self._stage("validate"):
-            val = solve_folds(
-                graph, held.folds(self.validation_folds), lab, rewards, fallback, values,
-                searched, tol=max(self.tol, VALIDATION_TOL),
-            )  # fmt: skip
+        if val is None:
+            with self._stage("validate"):
+                val = solve_folds(
+                    graph, folds, lab, rewards, fallback, values, searched, tol=val_tol,
+                    prior_weight=eta,
+                )  # fmt: skip
         W = graph.W if isinstance(graph, SparseGraph) else None
-        return _BlockResult(values, res_final, model, fit, val, W, nearest)
+        return _BlockResult(values, res_final, model, fit, val, W, nearest, eta)
 
     # ------------------------------------------------------------------------------------
     def _collect(
@@ -485,6 +548,7 @@ class RewardPropagator(Estimator):
                 np.concatenate([v["pred"] for _, v in vals]),
             )
         first = results[0][1]
+        self.prior_weight_ = first.prior_weight
         theta_full = np.zeros(len(spec))
         theta_full[layout.kept_factors] = first.model.theta
         self.factor_weights_ = dict(zip(self.factor_names_, map(float, theta_full), strict=True))
@@ -558,3 +622,4 @@ class _BlockResult:
     val: dict[str, Any]
     graph: sp.csr_matrix | None
     nearest: npt.NDArray[np.int32] | None = None
+    prior_weight: float = 0.0

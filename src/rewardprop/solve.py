@@ -5,6 +5,14 @@ inferred reward is a convex combination of given rewards and lies in [min R_L, m
 unlabelled node with no directed path to a labelled node makes ``I - W_UU`` singular; such nodes
 are found first, given a fallback value (the caller's inductive prediction from labelled nodes),
 counted, and then held fixed like labels while the rest is solved.
+
+With a prior weight eta > 0 (Zhu, Ghahramani and Lafferty 2003, section 6: a "dongle" node
+attached to each unlabelled node, labelled with an external classifier's output) the solve is
+``(I - (1 - eta) W_UU) R_U = (1 - eta) W_UL R_L + eta g_U``, g the inductive prediction: the
+harmonic solution of the graph in which each unlabelled node has one more labelled neighbour,
+of weight eta, holding its prediction. Every node then reaches a label, the walk ends within
+1 / eta steps on average, and the system's condition number is bounded by about 2 / eta,
+whatever the learned weights.
 """
 
 from __future__ import annotations
@@ -134,8 +142,9 @@ class FreeSystem(spla.LinearOperator):  # type: ignore[misc]
     more copies of the graph (10M nodes: 7.5 GB). ``matrix()`` builds ``A`` for the solvers
     that need its entries (the LU, the multigrid, torch)."""
 
-    def __init__(self, W: sp.csr_matrix, free: BoolArray) -> None:
-        self.W, self.free = W, free
+    def __init__(self, W: sp.csr_matrix, free: BoolArray, keep: float = 1.0) -> None:
+        # keep: 1 - the prior weight, the share of each row's mass left on W's edges
+        self.W, self.free, self.keep = W, free, keep
         self.rows = np.flatnonzero(free)
         m = self.rows.size
         super().__init__(np.dtype(np.float64), (m, m))
@@ -147,6 +156,8 @@ class FreeSystem(spla.LinearOperator):  # type: ignore[misc]
         full = np.zeros(self.W.shape[0])
         full[self.rows] = x
         out: F64 = parallel_matvec(self.W, full)[self.rows]
+        if self.keep != 1.0:
+            out *= self.keep
         return out
 
     def _matvec(self, x: np.ndarray) -> F64:
@@ -156,7 +167,7 @@ class FreeSystem(spla.LinearOperator):  # type: ignore[misc]
     def matrix(self) -> sp.csr_matrix:
         if self._A is None:
             W_ff, _ = split_rows(self.W, self.free, np.zeros(self.W.shape[0]))
-            self._A = (sp.identity(W_ff.shape[0], format="csr") - W_ff).tocsr()
+            self._A = (sp.identity(W_ff.shape[0], format="csr") - self.keep * W_ff).tocsr()
         return self._A
 
 
@@ -417,7 +428,7 @@ def trap_preconditioner(A: FreeSystem) -> spla.LinearOperator | None:
     W_b, _ = split_rows(W, in_set, np.zeros(W.shape[0]))
     W_b = W_b.tocoo()
     same = comp[nodes[W_b.row]] == comp[nodes[W_b.col]]
-    block = sp.identity(nodes.size, format="csc") - sp.csc_matrix(
+    block = sp.identity(nodes.size, format="csc") - A.keep * sp.csc_matrix(
         (W_b.data[same], (W_b.row[same], W_b.col[same])), shape=W_b.shape
     )
     lu = spla.splu(block)
@@ -563,6 +574,7 @@ def harmonic_solve(
     x0: F64 | None = None,
     device: str = "cpu",
     warn: bool = True,
+    prior_weight: float = 0.0,
 ) -> SolveResult:
     """Solve for the unlabelled nodes; return values for all nodes.
 
@@ -580,6 +592,10 @@ def harmonic_solve(
     warn : False leaves the unreachable nodes to ``n_unreachable`` instead of a warning (for
         callers that count them over many solves, in threads, where catching warnings would
         change the process's global warning state under another thread's feet)
+    prior_weight : eta in [0, 1): each unlabelled node's link to its ``fallback`` value
+        (module docstring); 0 is the plain harmonic solution. With eta > 0 ``fallback`` is
+        the prior of every unlabelled node, no node is unreachable, and the iterative
+        solvers start from the prior unless ``x0`` is given
     solver : ``auto`` (GMRES for QUICK_GMRES_ITER iterations, preconditioned by an exact
         solve on each near-closed set of nodes (:func:`trap_preconditioner`); then, up to
         DIRECT_LIMIT unknowns, GMRES preconditioned by incomplete LU factors, by algebraic
@@ -592,25 +608,29 @@ def harmonic_solve(
     """
     if solver not in SOLVERS:
         raise InputError("solver", f"unknown solver {solver!r}", f"use one of {SOLVERS}")
+    if not 0.0 <= prior_weight < 1.0:
+        raise InputError("prior_weight", f"is {prior_weight}", "use a weight in [0, 1)")
     n = W.shape[0]
     lab = np.asarray(labelled, dtype=bool)
     r_l = rewards[lab]
     lo, hi = float(r_l.min()), float(r_l.max())
     values = np.array(rewards, dtype=np.float64)
-    reach = reaching_nodes(W, lab)
+
+    def fallback_of(nodes: BoolArray) -> F64:
+        if fallback is None:
+            return np.full(int(nodes.sum()), float(r_l.mean()))
+        if callable(fallback):
+            return np.clip(fallback(lab, nodes), lo, hi)
+        return np.clip(np.asarray(fallback)[nodes], lo, hi)
+
+    reach = np.ones(n, dtype=bool) if prior_weight > 0 else reaching_nodes(W, lab)
     unreachable = ~lab & ~reach
     n_unreach = int(unreachable.sum())
     n_comp = 0
     if n_unreach:
         sub, _ = split_rows(W, unreachable, np.zeros(n))
         n_comp = int(connected_components(sub, directed=True, connection="weak")[0])
-        if fallback is None:
-            fb = np.full(n_unreach, float(r_l.mean()))
-        elif callable(fallback):
-            fb = fallback(lab, unreachable)
-        else:
-            fb = np.asarray(fallback)[unreachable]
-        values[unreachable] = np.clip(fb, lo, hi)
+        values[unreachable] = fallback_of(unreachable)
     if n_unreach and warn:
         warnings.warn(
             f"{n_unreach} unlabelled node(s) in {n_comp} component(s) have no path to a "
@@ -622,10 +642,15 @@ def harmonic_solve(
     m = int(free.sum())
     if m == 0:
         return SolveResult(values, "none", 0, 0.0, n_unreach, n_comp, 0.0)
-    A = FreeSystem(W, free)
+    A = FreeSystem(W, free, keep=1.0 - prior_weight)
     fixed = np.where(free, 0.0, values)
     b = parallel_matvec(W, fixed)[A.rows]  # W_FL R_L (and the unreachable nodes' fallbacks)
     del fixed
+    prior = None
+    if prior_weight > 0:
+        prior = fallback_of(free)
+        b *= A.keep
+        b += prior_weight * prior
     order: list[str]
     remembered = _solved_by(W)
     if solver != "auto":
@@ -647,7 +672,9 @@ def harmonic_solve(
     for fallback_solver in ("amg_gmres", "gmres", "direct", "bicgstab"):
         if fallback_solver not in order:
             order.append(fallback_solver)
-    if x0 is None:
+    if x0 is None and prior is not None:
+        x_start = prior.copy()
+    elif x0 is None:
         # one propagation step from the mean given reward
         x_start = A.off_diagonal(np.full(m, float(r_l.mean()))) + b
     else:
@@ -749,6 +776,7 @@ class SparseGraph:
         fallback: Callable[[BoolArray, BoolArray], F64],
         x0: F64 | None = None,
         tol: float | None = None,
+        prior_weight: float = 0.0,
     ) -> SolveResult:
         return harmonic_solve(
             self.W,
@@ -759,4 +787,5 @@ class SparseGraph:
             tol=self.tol if tol is None else tol,
             x0=x0,
             device=self.device,
+            prior_weight=prior_weight,
         )

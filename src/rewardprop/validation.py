@@ -6,6 +6,7 @@ user sees is that MSE and Pearson r (the user has no ground truth for the missin
 
 from __future__ import annotations
 
+import itertools
 import warnings
 from collections.abc import Iterator, Mapping
 from dataclasses import asdict, dataclass
@@ -123,14 +124,17 @@ def solve_folds(
     lab: BoolArray,
     rewards: F64,
     fallback: Any,
-    values: F64,
+    values: F64 | None,
     searched: bool,
     tol: float,
+    prior_weight: float = 0.0,
 ) -> dict[str, Any]:
     """Each fold's labels solved for as if missing, on the fitted graph (fold 0 is the fit's
     own hold-out; the others were seen by the fit through 1 of thousands of terms), warm-
-    started from the full solve. With ``searched``, fold 0 chose the energy's scale, so the
-    estimate comes from the other folds when there are any."""
+    started from the full solve (``values``; None: the solver's own start). With
+    ``searched``, fold 0 chose the energy's scale, so the estimate comes from the other folds
+    when there are any. With ``prior_weight`` each fold's prior comes from the labels the fold
+    keeps (``fallback`` is called with the fold's mask)."""
     if not folds:
         return {"n": 0}
     used = (folds[1:] or folds) if searched else folds
@@ -138,7 +142,7 @@ def solve_folds(
     for fold in used:
         mask = lab.copy()
         mask[fold] = False
-        res = graph.solve(mask, rewards, fallback, x0=values, tol=tol)
+        res = graph.solve(mask, rewards, fallback, x0=values, tol=tol, prior_weight=prior_weight)
         preds.append(res.values[fold])
         truths.append(rewards[fold])
     return {
@@ -148,4 +152,28 @@ def solve_folds(
         "index": np.concatenate(used).astype(np.int64),
         "pred": np.concatenate(preds),
         "truth": np.concatenate(truths),
+        "sizes": [int(f.size) for f in used],
     }
+
+
+def choose_prior(found: dict[float, dict[str, Any]]) -> tuple[float, dict[str, Any], bool]:
+    """The prior weight with the lowest held-out MSE over every fold of :func:`solve_folds`'s
+    answers (one per weight, the same folds), and the estimate of that choice: each fold scored
+    with the weight chosen on the other folds (nested, so that no fold scores the choice it
+    made), when there are at least two folds. Returns the weight, the estimate's fold answers
+    and whether it is nested."""
+    weights = list(found)
+    first = found[weights[0]]
+    if first.get("n", 0) == 0:
+        return weights[0], first, False
+    sq = np.stack([(found[w]["pred"] - found[w]["truth"]) ** 2 for w in weights])
+    cuts = np.cumsum([0, *first["sizes"]])
+    per_fold = np.stack([sq[:, a:b].sum(axis=1) for a, b in itertools.pairwise(cuts)], axis=1)
+    best = weights[int(np.argmin(per_fold.sum(axis=1)))]
+    if per_fold.shape[1] < 2:
+        return best, found[best], False
+    pred = first["pred"].copy()
+    for f, (a, b) in enumerate(itertools.pairwise(cuts)):
+        others = per_fold.sum(axis=1) - per_fold[:, f]
+        pred[a:b] = found[weights[int(np.argmin(others))]]["pred"][a:b]
+    return best, {**first, "pred": pred}, True

@@ -84,19 +84,27 @@ class DenseGraph:
         fallback: Fallback,
         x0: F64 | None = None,
         tol: float | None = None,
+        prior_weight: float = 0.0,
     ) -> SolveResult:
         W = self.W
-        # paper-faithful: only exact zeros (exp underflow) cut a path
-        reach = _reaching_nodes(W, lab)
-        if np.any(~lab & ~reach):
-            # exp underflow cut every path: the sparse solver handles such components
-            return harmonic_solve(sp.csr_matrix(W), lab, rewards, fallback, solver="direct")
         u = ~lab
-        A = np.eye(int(u.sum())) - W[np.ix_(u, u)]
-        b = W[np.ix_(u, lab)] @ rewards[lab]
+        lo, hi = float(rewards[lab].min()), float(rewards[lab].max())
+        if prior_weight > 0:
+            # every node is linked to its prior: ((1 - eta) W_UU, (1 - eta) W_UL y + eta g)
+            keep = 1.0 - prior_weight
+            prior = np.clip(fallback(lab, u), lo, hi)
+            A = np.eye(int(u.sum())) - keep * W[np.ix_(u, u)]
+            b = keep * (W[np.ix_(u, lab)] @ rewards[lab]) + prior_weight * prior
+        else:
+            # paper-faithful: only exact zeros (exp underflow) cut a path
+            reach = _reaching_nodes(W, lab)
+            if np.any(u & ~reach):
+                # exp underflow cut every path: the sparse solver handles such components
+                return harmonic_solve(sp.csr_matrix(W), lab, rewards, fallback, solver="direct")
+            A = np.eye(int(u.sum())) - W[np.ix_(u, u)]
+            b = W[np.ix_(u, lab)] @ rewards[lab]
         x = np.linalg.solve(A, b)
         residual = float(np.linalg.norm(b - A @ x)) / max(float(np.linalg.norm(b)), 1e-300)
-        lo, hi = float(rewards[lab].min()), float(rewards[lab].max())
         violation = float(max(0.0, lo - x.min(), x.max() - hi))
         values = np.array(rewards, dtype=np.float64)
         values[u] = np.clip(x, lo, hi)
