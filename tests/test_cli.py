@@ -55,6 +55,8 @@ def test_mask_infer_score_round_trip(tmp_path: Path, dataset: Path) -> None:
         ["--solver", "gmres", "--next-obs"],
         ["--f", "mlp"],
         ["--episode-edges", "--scale-search"],
+        ["--method", "train", "--prior-weight", "auto"],
+        ["--method", "train", "--prior-weight", "0.2", "--exact"],
     ],
 )
 def test_infer_options(tmp_path: Path, dataset: Path, options: list[str]) -> None:
@@ -97,6 +99,8 @@ BAD_INPUTS = {
     "bad_preset": (_arrays(), ["--factors", "atari"], "factors"),
     "k_too_big": (_arrays(), ["--k", "40"], "k"),
     "bad_norm": (_arrays(), ["--norm", "3"], "norm"),
+    "bad_prior": (_arrays(), ["--method", "train", "--prior-weight", "1"], "prior_weight"),
+    "prior_text": (_arrays(), ["--method", "train", "--prior-weight", "big"], "--prior-weight"),
 }
 
 

@@ -12,7 +12,7 @@ import scipy.sparse as sp
 from helpers import smooth_dataset
 from rewardprop import solve as solve_module
 from rewardprop.data.transitions import Transitions
-from rewardprop.errors import DegenerateInputWarning
+from rewardprop.errors import DegenerateInputWarning, InputError
 from rewardprop.factors import FactorSpec
 from rewardprop.fit import LeaveOneOut, initial_theta
 from rewardprop.graph.features import build_layout
@@ -635,3 +635,147 @@ def test_the_row_block_product_equals_scipys_bit_for_bit(monkeypatch: pytest.Mon
     W = sp.random(500, 500, density=0.05, random_state=7, format="csr")
     x = np.random.default_rng(8).normal(size=500)
     np.testing.assert_array_equal(solve.parallel_matvec(W, x), W @ x)
+
+
+def _random_graph(n: int, seed: int, closed: int = 0) -> sp.csr_matrix:
+    """A row-stochastic k-NN-like graph; the last ``closed`` nodes form a set no walk leaves."""
+    g = np.random.default_rng(seed)
+    W = g.random((n, n)) * (g.random((n, n)) < 0.3)
+    np.fill_diagonal(W, 0.0)
+    if closed:
+        W[n - closed :, : n - closed] = 0.0
+        W[n - closed :, n - closed :] += 0.1
+        np.fill_diagonal(W, 0.0)
+    return sp.csr_matrix(W / W.sum(axis=1, keepdims=True))
+
+
+@pytest.mark.parametrize("solver", ["auto", "direct", "gmres", "lgmres", "ilu_gmres"])
+@pytest.mark.parametrize("eta", [0.01, 0.3])
+def test_the_prior_solve_equals_its_closed_form(solver: str, eta: float) -> None:
+    """(I - (1 - eta) W_UU) R_U = (1 - eta) W_UL R_L + eta g_U, exactly; the last nodes form
+    a closed set (singular without the prior), which the prior makes solvable."""
+    n = 120
+    W = sp.csr_matrix(_random_graph(n, 3, closed=15))
+    g = np.random.default_rng(4)
+    lab = np.zeros(n, dtype=bool)
+    lab[g.choice(n - 15, 20, replace=False)] = True
+    rewards = np.where(lab, g.normal(size=n), np.nan)
+    prior = g.uniform(rewards[lab].min(), rewards[lab].max(), size=n)
+    res = harmonic_solve(W, lab, rewards, prior, solver=solver, prior_weight=eta)  # type: ignore[arg-type]
+    Wd, u = W.toarray(), ~lab
+    A = np.eye(u.sum()) - (1 - eta) * Wd[np.ix_(u, u)]
+    b = (1 - eta) * Wd[np.ix_(u, lab)] @ rewards[lab] + eta * prior[u]
+    np.testing.assert_allclose(res.values[u], np.linalg.solve(A, b), rtol=0, atol=1e-7)
+    assert np.array_equal(res.values[lab], rewards[lab])
+    assert res.n_unreachable == 0 and res.residual <= 1e-6
+
+
+def test_the_prior_in_exact_mode_equals_the_sparse_graph_with_every_edge() -> None:
+    t, _ = smooth_dataset(n=150, obs_dim=3, label_ratio=0.2, seed=2)
+    kw: dict[str, Any] = {"factor_weights": [1.0, 0.5, 0.2, 0.3, 0.1], "prior_weight": 0.2}
+    dense = RewardPropagator(exact=True, **kw).fit(t)
+    sparse = RewardPropagator(k=149, solver="direct", **kw).fit(t)
+    np.testing.assert_allclose(sparse.transduction_, dense.transduction_, rtol=0, atol=1e-9)
+    assert dense.prior_weight_ == sparse.prior_weight_ == 0.2
+
+
+def test_prior_zero_is_the_papers_solution_and_a_prior_moves_toward_the_prediction() -> None:
+    t, _ = smooth_dataset(n=800, obs_dim=4, label_ratio=0.1, seed=6)
+    plain = RewardPropagator(validation_fraction=0).fit(t)
+    again = RewardPropagator(validation_fraction=0, prior_weight=0.0).fit(t)
+    assert np.array_equal(plain.transduction_, again.transduction_)
+    weights = plain.factor_weights_
+    lab = t.labelled_mask
+    prior = plain.edge_model_.predict(
+        plain.features_[~lab], plain.features_[lab], t.rewards[lab], k=plain.k
+    )
+    gaps = []
+    for eta in (0.0, 0.1, 0.5, 0.9):
+        m = RewardPropagator(validation_fraction=0, factor_weights=weights, prior_weight=eta)
+        out = m.fit(t).transduction_[~lab]
+        gaps.append(float(np.abs(out - prior).mean()))
+    assert gaps == sorted(gaps, reverse=True) and gaps[-1] < 0.25 * gaps[0]
+
+
+def test_auto_prior_chooses_by_the_held_out_folds_and_reproduces() -> None:
+    from rewardprop.propagator import PRIOR_WEIGHTS
+
+    t, _ = smooth_dataset(n=1500, obs_dim=4, label_ratio=0.1, seed=7)
+    a = RewardPropagator(prior_weight="auto").fit(t)
+    b = RewardPropagator(prior_weight="auto").fit(t)
+    search = a.diagnostics_["prior_search"]
+    assert a.prior_weight_ in PRIOR_WEIGHTS and search["chosen"] == a.prior_weight_
+    assert a.prior_weight_ == min(search["mse"], key=search["mse"].get)
+    assert search["nested"] and a.validation_["folds"] == 5
+    assert np.array_equal(a.transduction_, b.transduction_)
+    lab = t.labelled_mask
+    assert np.array_equal(a.transduction_[lab], t.rewards[lab])
+    lo, hi = t.rewards[lab].min(), t.rewards[lab].max()
+    assert a.transduction_.min() >= lo and a.transduction_.max() <= hi
+    fixed = RewardPropagator(prior_weight=a.prior_weight_).fit(t)
+    np.testing.assert_allclose(fixed.transduction_, a.transduction_, rtol=0, atol=1e-6)
+
+
+def test_each_folds_prior_comes_from_the_labels_it_keeps(monkeypatch: pytest.MonkeyPatch) -> None:
+    """Every prior a fold solve uses is predicted from that solve's own labels: a held-out
+    label never reaches its own prediction through a neighbour's prior."""
+    t, _ = smooth_dataset(n=600, obs_dim=3, label_ratio=0.2, seed=8)
+    seen: list[tuple[np.ndarray, np.ndarray]] = []
+    real = RewardPropagator._fallback
+
+    def spy(self: RewardPropagator, model: Any, X: Any, rewards: Any) -> Any:
+        inner = real(self, model, X, rewards)
+
+        def predict(lab: np.ndarray, nodes: np.ndarray) -> np.ndarray:
+            seen.append((lab.copy(), nodes.copy()))
+            return inner(lab, nodes)
+
+        return predict
+
+    monkeypatch.setattr(RewardPropagator, "_fallback", spy)
+    import rewardprop.solve as solve_mod
+
+    calls: list[np.ndarray] = []
+    original = solve_mod.harmonic_solve
+
+    def recording(W: Any, labelled: Any, *a: Any, **kw: Any) -> Any:
+        calls.append(np.asarray(labelled).copy())
+        return original(W, labelled, *a, **kw)
+
+    monkeypatch.setattr(solve_mod, "harmonic_solve", recording)
+    RewardPropagator(prior_weight=0.1).fit(t)
+    assert len(calls) == 6  # the final solve and five folds
+    for lab_of_solve in calls:
+        asked = [lab for lab, _ in seen if np.array_equal(lab, lab_of_solve)]
+        assert asked, "a solve used a prior predicted from other labels"
+    for lab, nodes in seen:
+        assert not np.any(lab & nodes)  # the prior of a node never comes from its own label
+
+
+def test_choose_prior_scores_each_fold_with_the_weight_chosen_on_the_others() -> None:
+    from rewardprop.validation import choose_prior
+
+    truth = np.zeros(3)
+    sizes = [1, 1, 1]
+    r2, r05, r3 = np.sqrt(2.0), np.sqrt(0.5), np.sqrt(3.0)
+    # squared errors per fold: 0.1 -> (0, 0, 3), 0.3 -> (2, 0.5, 0): 0.3 wins overall, but
+    # on folds 0 and 1 (the ones that choose for fold 2) 0.1 wins
+    found = {
+        0.1: {"n": 3, "folds": 3, "sizes": sizes, "truth": truth, "index": np.arange(3),
+              "pred": np.array([0.0, 0.0, r3])},
+        0.3: {"n": 3, "folds": 3, "sizes": sizes, "truth": truth, "index": np.arange(3),
+              "pred": np.array([r2, r05, 0.0])},
+    }  # fmt: skip
+    weight, val, nested = choose_prior(found)  # type: ignore[arg-type]
+    assert weight == 0.3 and nested
+    # fold 2 is scored with the weight folds 0 and 1 chose (0.1), not with its own best
+    np.testing.assert_array_equal(val["pred"], [r2, r05, r3])
+    one_fold = {w: {**f, "sizes": [6], "folds": 1} for w, f in found.items()}
+    assert choose_prior(one_fold)[2] is False  # type: ignore[arg-type]
+
+
+@pytest.mark.parametrize("bad", [1.0, -0.1, "best", None])
+def test_prior_weight_must_be_in_zero_one_or_auto(bad: Any) -> None:
+    t, _ = smooth_dataset(n=100, obs_dim=2, label_ratio=0.2, seed=1)
+    with pytest.raises(InputError, match="prior_weight"):
+        RewardPropagator(prior_weight=bad).fit(t)

@@ -110,3 +110,19 @@ def test_constant_rewards_give_a_constant(seed: int, n: int, ratio: float, c: fl
     t = draw(seed, n, ratio)
     const = t.with_rewards(np.where(t.labelled_mask, c, np.nan))
     assert np.all(fit(const).transduction_ == c)
+
+
+@SETTINGS
+@given(seeds, sizes, ratios, st.sampled_from([0.01, 0.3, 0.9, "auto"]))
+def test_a_prior_keeps_given_rewards_and_the_range(
+    seed: int, n: int, ratio: float, prior: float | str
+) -> None:
+    t = draw(seed, n, ratio)
+    m = fit(t, prior_weight=prior)
+    lab = t.labelled_mask
+    out = m.transform(t).rewards
+    assert np.array_equal(out[lab].view(np.uint64), t.rewards[lab].view(np.uint64))
+    given_r = t.rewards[lab]
+    assert np.all(np.isfinite(m.transduction_))
+    assert m.transduction_.min() >= given_r.min() and m.transduction_.max() <= given_r.max()
+    assert m.n_unreachable_ == 0

@@ -255,6 +255,13 @@ def infer(
     scale_search: Annotated[
         bool, typer.Option(help="pick the energy's global scale on the whole graph")
     ] = False,
+    prior_weight: Annotated[
+        str,
+        typer.Option(
+            help="TRAIN's link of each unlabelled node to its own inductive prediction, in "
+            "[0, 1); 0 is the paper's harmonic solution, auto picks it by held-out error"
+        ),
+    ] = "0",
     observations: Annotated[
         str | None,
         typer.Option(help="use this array of IN as the state (e.g. pixels, with --factors pixels)"),
@@ -311,6 +318,7 @@ def infer(
             "neighbours": neighbours,
             "episode_edges": episode_edges,
             "scale_search": scale_search,
+            "prior_weight": _prior_weight(prior_weight),
             "device": device,
         }
         common: dict[str, Any] = {"validation_fraction": validation, "random_state": seed}
@@ -374,10 +382,22 @@ def _report(
         "residual": getattr(model, "residual_", None),
         "solver": getattr(model, "solver_", None),
         "n_unreachable": getattr(model, "n_unreachable_", None),
+        "prior_weight": getattr(model, "prior_weight_", None),
         "chosen": getattr(model, "chosen_", None),
         "diagnostics": {k: v for k, v in diagnostics.items() if k != "seconds"},
         "seconds": seconds,
     }
+
+
+def _prior_weight(text: str) -> float | str:
+    if text == "auto":
+        return text
+    try:
+        return float(text)
+    except ValueError:
+        raise InputError(
+            "--prior-weight", f"got {text!r}", "use a number in [0, 1) or auto"
+        ) from None
 
 
 def _fmt(x: Any) -> str:
@@ -409,6 +429,8 @@ def _print_report(rep: dict[str, Any]) -> None:
             f"relative residual {_fmt(rep['residual'])}",
         )
         table.add_row("unreachable nodes", str(rep["n_unreachable"]))
+        if rep.get("prior_weight"):
+            table.add_row("prior weight", _fmt(rep["prior_weight"]))
     d = rep["diagnostics"]
     if "neighbour_backend" in d:
         recall = d.get("neighbour_recall")
