@@ -18,6 +18,7 @@ from rewardprop.fit import LeaveOneOut, initial_theta
 from rewardprop.graph.features import build_layout
 from rewardprop.propagator import RewardPropagator
 from rewardprop.solve import harmonic_solve
+from rewardprop.validation import hold_out
 
 
 def definition_weights(
@@ -723,8 +724,8 @@ def test_each_folds_prior_comes_from_the_labels_it_keeps(monkeypatch: pytest.Mon
     seen: list[tuple[np.ndarray, np.ndarray]] = []
     real = RewardPropagator._fallback
 
-    def spy(self: RewardPropagator, model: Any, X: Any, rewards: Any) -> Any:
-        inner = real(self, model, X, rewards)
+    def spy(self: RewardPropagator, model: Any, X: Any, rewards: Any, *rest: Any) -> Any:
+        inner = real(self, model, X, rewards, *rest)
 
         def predict(lab: np.ndarray, nodes: np.ndarray) -> np.ndarray:
             seen.append((lab.copy(), nodes.copy()))
@@ -779,3 +780,55 @@ def test_prior_weight_must_be_in_zero_one_or_auto(bad: Any) -> None:
     t, _ = smooth_dataset(n=100, obs_dim=2, label_ratio=0.2, seed=1)
     with pytest.raises(InputError, match="prior_weight"):
         RewardPropagator(prior_weight=bad).fit(t)
+
+
+def test_the_labelled_neighbours_mask_equals_a_search_of_the_subset(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    """With every label a candidate, masking them gives exactly the prediction a search of
+    the fold's labels gives; with the default spare candidates the full mask still does."""
+    from rewardprop.graph import model as model_module
+    from rewardprop.graph.model import LabelledNeighbours
+
+    t, _ = smooth_dataset(n=400, obs_dim=3, label_ratio=0.25, seed=9)
+    m = RewardPropagator(k=6, validation_fraction=0, neighbours="flat").fit(t)
+    X, lab, r = m.features_, t.labelled_mask, t.rewards
+    fold = lab.copy()
+    fold[np.flatnonzero(lab)[::5]] = False  # a fifth of the labels held out
+    nodes = ~fold
+    direct = m.edge_model_.predict(X[nodes], X[fold], r[fold], k=6)
+    full = m.edge_model_.predict(X[~lab], X[lab], r[lab], k=6)
+    cache = LabelledNeighbours.search(m.edge_model_, X, lab, r, 6)
+    np.testing.assert_allclose(cache.predict(lab, ~lab), full, rtol=0, atol=1e-6)
+    monkeypatch.setattr(model_module, "PRIOR_SPARE", 1000.0)
+    every = LabelledNeighbours.search(m.edge_model_, X, lab, r, 6)
+    np.testing.assert_allclose(every.predict(fold, nodes), direct, rtol=0, atol=1e-6)
+    one = np.zeros_like(lab)
+    one[np.flatnonzero(lab)[0]] = True  # a subset far smaller than the candidates' labels
+    np.testing.assert_allclose(cache.predict(one, ~one), r[one][0], rtol=0, atol=0)
+
+
+def test_a_large_first_fold_chooses_the_prior_alone(monkeypatch: pytest.MonkeyPatch) -> None:
+    from rewardprop import propagator
+
+    monkeypatch.setattr(propagator, "PRIOR_FOLD_LABELS", 50)
+    t, _ = smooth_dataset(n=1500, obs_dim=4, label_ratio=0.2, seed=7)
+    m = RewardPropagator(prior_weight="auto").fit(t)
+    search = m.diagnostics_["prior_search"]
+    assert search["chosen_on"] == "fold 0" and m.prior_weight_ == search["chosen"]
+    held = hold_out(t.labelled_mask, 0.2, 0)
+    folds = held.folds(5, 2)
+    assert m.validation_["folds"] == len(folds) - 1  # the estimate leaves out the chooser
+    assert not np.isin(m.heldout_.index, folds[0]).any()
+    assert np.array_equal(np.sort(m.heldout_.index), np.sort(np.concatenate(folds[1:])))
+
+
+def test_auto_makes_a_second_fold_when_one_would_hold_enough() -> None:
+    from rewardprop.validation import MIN_HELD_OUT
+
+    lab = np.ones(30_000, dtype=bool)
+    held = hold_out(lab, 0.2, 0)
+    assert held.n_val >= MIN_HELD_OUT and len(held.folds(5)) == 1
+    two = held.folds(5, 2)
+    assert len(two) == 2 and two[1].size == held.n_val
+    assert not np.intersect1d(two[0], two[1]).size

@@ -51,7 +51,7 @@ from rewardprop.fit import (
 from rewardprop.graph.dense import DenseGraph, dense_weights
 from rewardprop.graph.edges import check_norm, edge_weights, linear_energy
 from rewardprop.graph.features import FeatureLayout, build_layout
-from rewardprop.graph.model import EdgeModel
+from rewardprop.graph.model import EdgeModel, LabelledNeighbours
 from rewardprop.graph.neighbours import BACKENDS, NEAREST_KEPT, resolve_device
 from rewardprop.solve import SOLVERS, SolveResult, SparseGraph
 from rewardprop.threads import limited_threads
@@ -81,6 +81,10 @@ PRIOR_MEMO = 8
 PRIOR_WEIGHTS = (0.01, 0.1, 0.3, 0.6)
 #: ``prior_weight="auto"`` without held-out labels to choose by
 PRIOR_UNCHOSEN = 0.1
+#: a first validation fold of at least this many labels chooses the prior weight alone (the
+#: other folds then make the estimate): 4 solves instead of 4 per fold, beyond 50k
+#: transitions at 10 % labels
+PRIOR_FOLD_LABELS = 1_000
 
 Progress = Callable[[str], None]
 
@@ -155,7 +159,8 @@ class RewardPropagator(Estimator):
         2 / eta, so graphs with sharp learned weights no longer cost thousands of iterations.
         "auto" picks eta from ``PRIOR_WEIGHTS`` by the held-out folds' MSE (each fold's prior
         from the labels it keeps), and the estimate scores each fold with the weight chosen on
-        the other folds.
+        the other folds (a first fold of ``PRIOR_FOLD_LABELS`` labels or more chooses alone,
+        and the other folds make the estimate).
     slice_size : int or None
         The paper's sequential slices: solve each run of ``slice_size`` transitions on its own.
     validation_fraction : float, default 0.2
@@ -404,21 +409,30 @@ class RewardPropagator(Estimator):
         return SparseGraph(W, self.solver, self.tol, self._device)  # type: ignore[arg-type]
 
     def _fallback(
-        self, model: EdgeModel, X: np.ndarray, rewards: F64
+        self, model: EdgeModel, X: np.ndarray, rewards: F64, lab_all: BoolArray | None = None
     ) -> Callable[[BoolArray, BoolArray], F64]:
         """Inductive prediction of ``nodes`` (the unreachable ones, or with a prior every free
-        one) from the labelled nodes alone; the last few answers are kept, since the prior
-        weights of "auto" solve the same folds with the same priors."""
+        one) from the labelled nodes alone. With ``lab_all`` (a prior) every node's nearest
+        of those labels are searched once, on the first call, and each solve's labels (the
+        final solve's, a validation fold's: subsets of them) mask them
+        (:class:`LabelledNeighbours`); the last few answers are kept, since the weights of
+        "auto" solve the same folds with the same priors."""
         memo: dict[bytes, F64] = {}
+        found: list[LabelledNeighbours] = []
 
         def predict(lab: BoolArray, nodes: BoolArray) -> F64:
             key = hashlib.blake2b(np.packbits(lab).tobytes() + np.packbits(nodes).tobytes())
-            found = memo.get(key.digest())
-            if found is not None:
-                return found.copy()
+            hit = memo.get(key.digest())
+            if hit is not None:
+                return hit.copy()
             lab_idx = np.flatnonzero(lab)
             k = min(self.k, lab_idx.size)
-            out = model.predict(X[nodes], X[lab_idx], rewards[lab_idx], k=k)
+            if lab_all is not None and not np.any(lab & ~lab_all):
+                if not found:
+                    found.append(LabelledNeighbours.search(model, X, lab_all, rewards, k))
+                out = found[0].predict(lab, nodes)
+            else:
+                out = model.predict(X[nodes], X[lab_idx], rewards[lab_idx], k=k)
             if len(memo) >= PRIOR_MEMO:
                 memo.pop(next(iter(memo)))
             memo[key.digest()] = out
@@ -479,27 +493,37 @@ class RewardPropagator(Estimator):
                     fit = replace(fit, theta=model.theta, energy=model.energy)
         self.diagnostics_["scale"] = scale
         del parts  # the candidate energies and indices: 16 bytes per edge, not needed again
-        fallback = self._fallback(model, X, rewards)
-        folds = held.folds(self.validation_folds)
+        uses_prior = self.prior_weight != 0
+        fallback = self._fallback(model, X, rewards, lab if uses_prior else None)
+        # "auto" needs a second fold when the first is large enough to be the only one
+        folds = held.folds(self.validation_folds, 2 if self.prior_weight == "auto" else 1)
         val_tol = max(self.tol, VALIDATION_TOL)
         val: dict[str, Any] | None = None
         if self.prior_weight == "auto":
             eta = PRIOR_UNCHOSEN
+            # one fold large enough chooses alone, and the others make the estimate (as after
+            # the scale search); smaller folds all choose, each scored with the others' choice
+            alone = len(folds) > 1 and folds[0].size >= PRIOR_FOLD_LABELS
             if folds:
                 with self._stage("prior search"):
+                    choosers = folds[:1] if alone else folds
                     found = {
                         w: solve_folds(
-                            graph, folds, lab, rewards, fallback, None, searched, val_tol, w
+                            graph, choosers, lab, rewards, fallback, None, searched and not alone,
+                            val_tol, w,
                         )
                         for w in PRIOR_WEIGHTS
-                    }
+                    }  # fmt: skip
                 eta, val, nested = choose_prior(found)
+                if alone:
+                    val, searched = None, True
                 self.diagnostics_["prior_search"] = {
                     "mse": {
                         w: float(np.mean((f["pred"] - f["truth"]) ** 2)) for w, f in found.items()
                     },
                     "chosen": eta,
-                    "nested": nested,
+                    "chosen_on": "fold 0" if alone else "every fold, nested",
+                    "nested": nested or alone,
                 }
         else:
             eta = float(self.prior_weight)

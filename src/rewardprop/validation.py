@@ -88,15 +88,16 @@ class HeldOut:
         out: I64 = np.sort(self.order[self.n_val :])
         return out
 
-    def folds(self, max_folds: int) -> list[I64]:
+    def folds(self, max_folds: int, at_least: int = 1) -> list[I64]:
         """Fold 0 (the fit's own hold-out), then further folds of the same size from the
-        training labels, only while the held-out labels are too few for a stable estimate
-        (none with ``max_folds`` 0)."""
+        training labels, only while the held-out labels are too few for a stable estimate,
+        or up to ``at_least`` folds (none with ``max_folds`` 0)."""
         if not self.n_val or max_folds < 1:
             return []
         rest = self.order[self.n_val :]
         n = self.n_val
-        n_folds = min(max_folds, 1 + rest.size // n, -(-MIN_HELD_OUT // n))
+        wanted = max(-(-MIN_HELD_OUT // n), at_least)
+        n_folds = min(max_folds, 1 + rest.size // n, wanted)
         return [self.val] + [np.sort(rest[i * n : (i + 1) * n]) for i in range(n_folds - 1)]
 
 

@@ -186,3 +186,82 @@ class EdgeModel:
         e, nb = top_k_by_energy(e, res.indices, min(k, kc))
         out: F64 = np.einsum("ij,ij->i", softmax_neg(e), rb[nb])
         return out
+
+
+#: candidates kept per node for the prior's masked predictions, relative to k: a validation
+#: fold hides a fifth of the labels, which leaves about k of 1.25 k
+PRIOR_SPARE = 1.25
+#: queries converted and searched at a time when the candidates are built
+PRIOR_QUERY_BLOCK = 2**18
+
+
+@dataclass(frozen=True, eq=False)
+class LabelledNeighbours:
+    """Every node's lowest-energy labelled nodes, searched once, so that the inductive
+    prediction from a subset of those labels (a validation fold's) is a mask away: the
+    softmax over the top k candidates the subset keeps. A node left with no candidate (a
+    subset far smaller than the labels) is predicted by a search of the subset itself.
+
+    Attributes
+    ----------
+    model : the edge model whose energy ranks the candidates
+    X : (Z, d) features
+    base : (n,) positions of the labelled nodes
+    rewards : (Z,) rewards (read at ``base``)
+    energies : (Z, c) float32, each node's candidates' energies, lowest first
+    neighbours : (Z, c) int32, their rows of ``base``
+    k : candidates in each prediction
+    """
+
+    model: EdgeModel
+    X: np.ndarray
+    base: I64
+    rewards: F64
+    energies: npt.NDArray[np.float32]
+    neighbours: npt.NDArray[np.int32]
+    k: int
+
+    @classmethod
+    def search(
+        cls, model: EdgeModel, X: np.ndarray, lab: np.ndarray, rewards: F64, k: int
+    ) -> LabelledNeighbours:
+        base = np.flatnonzero(lab)
+        c = min(base.size, int(np.ceil(PRIOR_SPARE * k)))
+        kc = min(model.n_candidates(c, base.size), base.size)
+        Xb = X[base]
+        res = knn(
+            scale_columns(Xb, model.theta, model.layout.owner),
+            kc,
+            queries=scale_columns(X, model.theta, model.layout.owner),
+            backend=model.backend,
+            device=model.device,
+            seed=model.seed,
+            query_block=PRIOR_QUERY_BLOCK,
+        )
+        e = edge_energies(X, Xb, res.indices, model.layout.factor_starts, model.p, model.energy)
+        e, nb = top_k_by_energy(e, res.indices, c)
+        return cls(model, X, base, rewards, e.astype(np.float32), nb.astype(np.int32), k)
+
+    def predict(self, lab: np.ndarray, nodes: np.ndarray) -> F64:
+        """The prediction of ``nodes`` from the labels in ``lab`` (a subset of the searched
+        ones)."""
+        rows = np.flatnonzero(nodes)
+        e = self.energies[rows].astype(np.float64)
+        nb = self.neighbours[rows]
+        e[~lab[self.base[nb]]] = np.inf
+        k = min(self.k, e.shape[1])
+        if e.shape[1] > k:
+            # candidates are sorted by energy: the first k kept ones, in a stable order
+            order = np.argsort(e, axis=1, kind="stable")[:, :k]
+            e = np.take_along_axis(e, order, axis=1)
+            nb = np.take_along_axis(nb, order, axis=1)
+        empty = ~np.isfinite(e[:, 0])
+        e[empty] = 0.0
+        out: F64 = np.einsum("ij,ij->i", softmax_neg(e), self.rewards[self.base[nb]])
+        if empty.any():
+            lab_idx = np.flatnonzero(lab)
+            out[empty] = self.model.predict(
+                self.X[rows[empty]], self.X[lab_idx], self.rewards[lab_idx],
+                k=min(self.k, lab_idx.size),
+            )  # fmt: skip
+        return out
