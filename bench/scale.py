@@ -27,11 +27,20 @@ from typing import Any
 import numpy as np
 
 from common import code_version, cpu_model, episode_steps, peak_rss_gib
+from rewardprop.ensemble import ALONE_PRIOR, ALONE_PRIOR_MAX
 from runner import CsvTable, emit_result, optional_float, result_of
 
 HERE = Path(__file__).parent
 TASK = "metaworld/drawer-open-v3"
 POOL_EPISODES = 2000
+
+
+def default_params(z: int) -> dict[str, Any]:
+    """TRAIN's parameters in the default mode: those of the default method's fit beyond its
+    ``max_transitions`` (rows whose ``prior`` is empty were made before, with weight 0)."""
+    return {"prior_weight": ALONE_PRIOR if z <= ALONE_PRIOR_MAX else 0.0}
+
+
 #: the arrays of a pool that the scale inputs keep (its extras are dropped)
 CORE_FIELDS = ("observations", "actions", "rewards", "terminals", "timeouts", "next_observations")
 
@@ -199,7 +208,8 @@ def run_one(task: str, z: int, mode: str, threads: int, work: Path) -> dict[str,
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", DegenerateInputWarning)
         # exact mode: one held-out fold, since each fold is another dense O(Z^3) solve
-        params = {"exact": True, "validation_folds": 1} if mode == "exact" else {}
+        # the default: TRAIN as `infer`'s default method fits it alone beyond 50k transitions
+        params = {"exact": True, "validation_folds": 1} if mode == "exact" else default_params(z)
         # scored below, after the write: the truth is not held in memory during the fit
         model = fit_scored(data, None, "train", 0, params).model
     t0 = time.perf_counter()
@@ -237,6 +247,7 @@ def run_one(task: str, z: int, mode: str, threads: int, work: Path) -> dict[str,
         "solver": model.solver_,
         "n_iter": model.n_iter_,
         "residual": model.residual_,
+        "prior": model.prior_weight_,
         "machine": cpu_model(),
         "code": code,
     }
@@ -325,6 +336,7 @@ COLUMNS = (
     "solver",
     "n_iter",
     "residual",
+    "prior",
     "machine",
     "code",
 )
@@ -336,7 +348,7 @@ EARLIER_MACHINE, EARLIER_CODE = "Intel(R) Xeon(R) Processor", "before session 12
 def results_table(path: Path) -> CsvTable:
     """scale.csv: text for the names, integers for Z and n_iter, floats (or None) else; rows
     from before the task column are drawer-open's (43 columns, 17 varying)."""
-    text = ("task", "mode", "backend", "solver", "machine", "code")
+    text = ("task", "mode", "backend", "solver", "machine", "code", "prior")
     types: dict[str, Any] = {c: optional_float for c in COLUMNS if c not in text}
     types.update(Z=int, n_iter=int, columns=_int_or(43), varying_columns=_int_or(17))
     return _Table(path, COLUMNS, types=types)

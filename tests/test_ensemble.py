@@ -263,8 +263,14 @@ def test_degrades_with_a_warning_and_a_record() -> None:
     with pytest.warns(UserWarning, match="stack degraded"):
         est = StackedRewards(member_params=FAST, max_transitions=100).fit(t)
     assert est.next_observations_ is False and est.alone_.next_observations is False
-    plain = make_method("train", random_state=0, **FAST.get("train", {})).fit(t)
+    # ... and with the prior weight chosen by its held-out folds, unless one was asked for
+    plain = make_method("train", random_state=0, prior_weight="auto", **FAST["train"]).fit(t)
     np.testing.assert_array_equal(est.transduction_, plain.transduction_)
+    assert est.alone_.prior_weight == "auto" and "prior_search" in est.alone_.diagnostics_
+    paper = {**FAST, "train": {**FAST["train"], "prior_weight": 0.0}}
+    with pytest.warns(UserWarning, match="stack degraded"):
+        est = StackedRewards(member_params=paper, max_transitions=100).fit(t)
+    assert est.alone_.prior_weight == 0.0 and est.alone_.prior_weight_ == 0.0
     with pytest.warns(UserWarning, match="stack degraded"):
         asked = fast(max_transitions=100, next_observations=True).fit(t)
     assert asked.next_observations_ is True and asked.alone_.next_observations is True

@@ -256,12 +256,13 @@ def infer(
         bool, typer.Option(help="pick the energy's global scale on the whole graph")
     ] = False,
     prior_weight: Annotated[
-        str,
+        str | None,
         typer.Option(
             help="TRAIN's link of each unlabelled node to its own inductive prediction, in "
-            "[0, 1); 0 is the paper's harmonic solution, auto picks it by held-out error"
+            "[0, 1) or auto (by held-out error); default: 0 (the paper's harmonic solution) "
+            "for --method train, auto where the default method fits TRAIN alone"
         ),
-    ] = "0",
+    ] = None,
     observations: Annotated[
         str | None,
         typer.Option(help="use this array of IN as the state (e.g. pixels, with --factors pixels)"),
@@ -318,9 +319,10 @@ def infer(
             "neighbours": neighbours,
             "episode_edges": episode_edges,
             "scale_search": scale_search,
-            "prior_weight": _prior_weight(prior_weight),
             "device": device,
         }
+        if prior_weight is not None:
+            train_params["prior_weight"] = _prior_weight(prior_weight)
         common: dict[str, Any] = {"validation_fraction": validation, "random_state": seed}
         if next_obs is not None:
             common["next_observations"] = next_obs

@@ -105,6 +105,14 @@ SLOW_FACTORISATION = 20_000
 #: at 10k, 10 % labels, mask 0: 23.6M and 40.2M on two of the three folds (minutes per extra
 #: solve); hammer's, 1.6M in 0.1 s
 SLOW_FILL = 10_000_000
+#: TRAIN's prior weight when the stack fits it alone (beyond ``max_transitions`` or with too few
+#: labels): chosen by its held-out folds, 0.651x the paper's MSE on the study's tasks
+#: (``bench/results/prior_lead.md``), and its solve's condition number bounded
+ALONE_PRIOR = "auto"
+#: ... up to this many transitions: the prior's candidates (every node's 40 nearest labelled
+#: nodes) cost 320 bytes per node and their search grows with Z, so beyond it the alone fit
+#: is the plain harmonic solution, as the 10M scale rows measure it
+ALONE_PRIOR_MAX = 2_000_000
 #: the members whose fit starts from a random initialisation: their refit is a mean over seeds
 NETWORKS = ("mlp", "tgr", "phi_gcn")
 #: the candidates besides the members themselves
@@ -290,7 +298,10 @@ class StackedRewards(Estimator):
     max_transitions : int or None, default 50000
         Above this many transitions only the first member is fitted (with its own held-out
         estimate), with a warning; None never degrades. That fit uses ``next_observations``
-        only when they were asked for (True), so that it is the fit the scale study measures.
+        only when they were asked for (True), so that it is the fit the scale study measures,
+        and a TRAIN member fitted alone (here or with too few labels) gets
+        ``prior_weight=ALONE_PRIOR`` (up to ``ALONE_PRIOR_MAX`` transitions, 0 beyond)
+        unless ``member_params`` set one.
     member_params : dict or None
         Extra parameters per member name, e.g. ``{"train": {"k": 16}}``.
     next_observations : bool or None, default None
@@ -826,6 +837,13 @@ class StackedRewards(Estimator):
             # only when asked for (TRAIN with them at 10k: 0.94x the MSE, geometric mean)
             self.next_observations_ = False
         est = self._member(name, seed, self.validation_fraction)
+        extra = self.member_params or {}
+        base = split_member(name)[0]
+        asked = {**extra.get(base, {}), **extra.get(name, {})}
+        if base == "train" and "prior_weight" not in asked:
+            prior = ALONE_PRIOR if len(t) <= ALONE_PRIOR_MAX else 0.0
+            est.set_params(prior_weight=prior)
+            self.diagnostics_["alone_prior"] = prior
         est.fit(t)
         self.transduction_ = np.asarray(est.transduction_, dtype=np.float64)
         val = dict(est.validation_)
