@@ -530,3 +530,17 @@ def test_every_selection_keeps_the_contract_and_its_candidates(
         np.testing.assert_array_equal(out, fitted.transduction_)
         assert est.chosen_ == fitted.chosen_
     assert np.isfinite(est.validation_["mse"])
+
+
+def test_beyond_the_prior_limit_train_alone_is_the_plain_solution(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    from rewardprop import ensemble
+
+    monkeypatch.setattr(ensemble, "ALONE_PRIOR_MAX", 150)
+    t, _ = smooth_dataset(n=200, label_ratio=0.3, seed=6)
+    with pytest.warns(UserWarning, match="stack degraded"):
+        est = fast(max_transitions=100).fit(t)
+    assert est.alone_.prior_weight == 0.0 and est.diagnostics_["alone_prior"] == 0.0
+    plain = make_method("train", random_state=0, **FAST["train"]).fit(t)
+    np.testing.assert_array_equal(est.transduction_, plain.transduction_)
