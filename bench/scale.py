@@ -233,11 +233,16 @@ def run_one(task: str, z: int, mode: str, threads: int, work: Path) -> dict[str,
         "fit_s": st.get("fit", 0.0),
         "graph_search_s": st.get("neighbours", 0.0),
         "graph_s": st.get("graph", 0.0),
+        "prior_s": st.get("prior search", 0.0),
+        "prior_search_s": st.get("prior neighbours", 0.0),
         "validate_s": st.get("validate", 0.0),
         "solve_s": st.get("solve", 0.0),
         "write_s": write_s,
         "total_s": load_s
-        + sum(st.get(k, 0.0) for k in ("standardise", "fit", "graph", "validate", "solve"))
+        + sum(
+            st.get(k, 0.0)
+            for k in ("standardise", "fit", "graph", "prior search", "validate", "solve")
+        )
         + write_s,
         "peak_rss_gib": peak_rss_gib(),
         "mse_hidden": score["mse"],
@@ -324,6 +329,8 @@ COLUMNS = (
     "fit_s",
     "graph_search_s",
     "graph_s",
+    "prior_s",
+    "prior_search_s",
     "validate_s",
     "solve_s",
     "write_s",

@@ -37,6 +37,7 @@ INFER_STAGES = (
     "fit",
     "neighbours",
     "graph",
+    "prior search",
     "validate",
     "solve",
     "intervals",

@@ -429,7 +429,8 @@ class RewardPropagator(Estimator):
             k = min(self.k, lab_idx.size)
             if lab_all is not None and not np.any(lab & ~lab_all):
                 if not found:
-                    found.append(LabelledNeighbours.search(model, X, lab_all, rewards, k))
+                    with self._stage("prior neighbours"):
+                        found.append(LabelledNeighbours.search(model, X, lab_all, rewards, k))
                 out = found[0].predict(lab, nodes)
             else:
                 out = model.predict(X[nodes], X[lab_idx], rewards[lab_idx], k=k)
