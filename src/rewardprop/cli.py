@@ -385,7 +385,7 @@ def _report(
         "residual": getattr(model, "residual_", None),
         "solver": getattr(model, "solver_", None),
         "n_unreachable": getattr(model, "n_unreachable_", None),
-        "prior_weight": getattr(model, "prior_weight_", None),
+        "prior_weight": getattr(getattr(model, "alone_", model), "prior_weight_", None),
         "chosen": getattr(model, "chosen_", None),
         "diagnostics": {k: v for k, v in diagnostics.items() if k != "seconds"},
         "seconds": seconds,
@@ -432,8 +432,8 @@ def _print_report(rep: dict[str, Any]) -> None:
             f"relative residual {_fmt(rep['residual'])}",
         )
         table.add_row("unreachable nodes", str(rep["n_unreachable"]))
-        if rep.get("prior_weight"):
-            table.add_row("prior weight", _fmt(rep["prior_weight"]))
+    if rep.get("prior_weight"):
+        table.add_row("prior weight", _fmt(rep["prior_weight"]))
     d = rep["diagnostics"]
     if "neighbour_backend" in d:
         recall = d.get("neighbour_recall")
