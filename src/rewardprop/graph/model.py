@@ -238,6 +238,11 @@ class LabelledNeighbours:
             seed=model.seed,
             query_block=PRIOR_QUERY_BLOCK,
         )
+        if model.linear and model.p == 2.0:
+            # the search's squared distances in the theta-scaled space are the energies (to
+            # float32, which is what is kept): the top c, nearest first
+            e32 = np.asarray(res.distances, dtype=np.float32)[:, :c]
+            return cls(model, X, base, rewards, e32, res.indices[:, :c].astype(np.int32), k)
         e = edge_energies(X, Xb, res.indices, model.layout.factor_starts, model.p, model.energy)
         e, nb = top_k_by_energy(e, res.indices, c)
         return cls(model, X, base, rewards, e.astype(np.float32), nb.astype(np.int32), k)
