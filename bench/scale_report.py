@@ -67,6 +67,15 @@ def exponent(rows: list[dict[str, Any]], key: str, task: str = TASK) -> float:
     return float(np.polyfit(x, y, 1)[0])
 
 
+def _span(rows: list[dict[str, Any]], task: str) -> str:
+    zs = [r["Z"] for r in rows if r["mode"] == "default" and r["task"] == task]
+    return f"{_short(min(zs))}-{_short(max(zs))}" if zs else ""
+
+
+def _short(z: int) -> str:
+    return f"{z // 1_000_000}M" if z >= 1_000_000 else f"{z // 1000}k"
+
+
 def plot(rows: list[dict[str, Any]], out: Path) -> None:
     """scale.png: total seconds and peak memory against Z, both modes and the paper's."""
     import matplotlib
@@ -134,8 +143,8 @@ def write_report(rows: list[dict[str, Any]], args: argparse.Namespace, out: Path
         "solve + write.",
         "",
         *[
-            f"Fitted exponent of total time against Z ({t}, default): "
-            f"{exponent(rows, 'total_s', t):.2f}; of peak memory: "
+            f"Fitted exponent of total time against Z ({t}, default, "
+            f"{_span(rows, t)}): {exponent(rows, 'total_s', t):.2f}; of peak memory: "
             f"{exponent(rows, 'peak_rss_gib', t):.2f}.  "
             for t in tasks(rows)
         ],
@@ -172,6 +181,17 @@ def targets(rows: list[dict[str, Any]]) -> list[str]:
                 f"{gib:g} GiB): " + ("met" if ok else "not met") + f"; solver {r['solver']}, "
                 f"{r['n_iter']} iterations, residual {r['residual']:.1e}."
                 + (f" {NOT_MET[r['task'], r['Z']]}" if (r["task"], r["Z"]) in NOT_MET else "")
+            )
+    for r in rows:
+        if r["task"] != TASK and r["mode"] == "default" and r["Z"] == 10_000_000:
+            ok = r["peak_rss_gib"] <= 16
+            out.append(
+                f"- {r['task']} ({r['varying_columns']} varying columns), 10,000,000: "
+                f"{r['total_s']:.1f} s ({r['total_s'] / 60:.1f} min) and "
+                f"{r['peak_rss_gib']:.2f} GiB (target 16 GiB; the 20-minute target is "
+                "drawer-open's): " + ("met" if ok else "not met") + f"; {r['backend']} recall "
+                f"{r['recall']:.3f}; solver {r['solver']}, {r['n_iter']} iterations, residual "
+                f"{r['residual']:.1e}."
             )
     by = {(r["Z"], r["mode"]): r for r in rows if r["task"] == TASK}
     # the easy data's read-to-write targets: (Z, seconds, GiB)
