@@ -296,8 +296,14 @@ def main() -> None:
     out = HERE / "results"
     # rows of other tasks and sizes are kept, so sizes can be (re)run one by one
     table = results_table(out / "scale.csv")
+
+    def measured(z: int) -> set[str]:
+        return {"default", "exact"} if z <= args.exact_max else {"default"}
+
     rows = [
-        r for r in table.read() if (r["task"], r["Z"]) not in {(args.task, z) for z in args.sizes}
+        r
+        for r in table.read()
+        if not (r["task"] == args.task and r["Z"] in args.sizes and r["mode"] in measured(r["Z"]))
     ]
     for z in args.sizes:
         for mode in ("default", "exact"):

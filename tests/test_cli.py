@@ -272,8 +272,8 @@ def test_make_dataset_is_byte_for_byte_reproducible(tmp_path: Path) -> None:
 
 
 def test_the_default_fitting_train_alone_reports_its_prior(tmp_path: Path) -> None:
-    """Under 30 given rewards the default fits TRAIN alone, with the prior weight its
-    held-out folds chose; the report and the table say which."""
+    """Under 30 given rewards the default fits TRAIN alone, with a prior where its graph needs
+    one (or where asked); the report and the table say which weight."""
     t, _ = smooth_dataset(n=300, obs_dim=3, label_ratio=0.06, seed=3)
     assert 10 <= t.n_labelled < 30
     src, out, rep = tmp_path / "in.npz", tmp_path / "o.npz", tmp_path / "r.json"
@@ -281,7 +281,11 @@ def test_the_default_fitting_train_alone_reports_its_prior(tmp_path: Path) -> No
     code, text = run("infer", src, out, "--report", rep)
     assert code == 0, text
     report = json.loads(rep.read_text())
-    assert report["prior_weight"] in (0.01, 0.1, 0.3, 0.6)
+    needed = report["diagnostics"]["member_diagnostics"]["prior_needed"]["needed"]
+    assert (report["prior_weight"] > 0) == needed
+    code, text = run("infer", src, out, "--prior-weight", "auto", "--report", rep)
+    assert code == 0, text
+    assert json.loads(rep.read_text())["prior_weight"] in (0.01, 0.1, 0.3, 0.6)
     assert "prior weight" in text
     code, text = run("infer", src, tmp_path / "p.npz", "--prior-weight", "0", "--report", rep)
     assert code == 0, text

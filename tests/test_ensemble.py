@@ -263,10 +263,10 @@ def test_degrades_with_a_warning_and_a_record() -> None:
     with pytest.warns(UserWarning, match="stack degraded"):
         est = StackedRewards(member_params=FAST, max_transitions=100).fit(t)
     assert est.next_observations_ is False and est.alone_.next_observations is False
-    # ... and with the prior weight chosen by its held-out folds, unless one was asked for
-    plain = make_method("train", random_state=0, prior_weight="auto", **FAST["train"]).fit(t)
+    # ... with the prior where its graph needs one, unless a weight was asked for
+    plain = make_method("train", random_state=0, prior_weight="needed", **FAST["train"]).fit(t)
     np.testing.assert_array_equal(est.transduction_, plain.transduction_)
-    assert est.alone_.prior_weight == "auto" and "prior_search" in est.alone_.diagnostics_
+    assert est.alone_.prior_weight == "needed" and "prior_needed" in est.alone_.diagnostics_
     paper = {**FAST, "train": {**FAST["train"], "prior_weight": 0.0}}
     with pytest.warns(UserWarning, match="stack degraded"):
         est = StackedRewards(member_params=paper, max_transitions=100).fit(t)

@@ -832,3 +832,25 @@ def test_auto_makes_a_second_fold_when_one_would_hold_enough() -> None:
     two = held.folds(5, 2)
     assert len(two) == 2 and two[1].size == held.n_val
     assert not np.intersect1d(two[0], two[1]).size
+
+
+def test_needed_is_auto_where_the_graph_is_ill_conditioned_and_zero_elsewhere(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    from rewardprop import propagator
+
+    t, _ = smooth_dataset(n=800, obs_dim=3, label_ratio=0.1, seed=4)
+    auto = RewardPropagator(prior_weight="auto").fit(t)
+    plain = RewardPropagator(prior_weight=0.0).fit(t)
+    monkeypatch.setattr(propagator, "PRIOR_NEEDED_SHARE", 0.0)  # every graph "needs" it
+    needed = RewardPropagator(prior_weight="needed").fit(t)
+    assert needed.diagnostics_["prior_needed"]["needed"]
+    np.testing.assert_array_equal(needed.transduction_, auto.transduction_)
+    monkeypatch.setattr(propagator, "PRIOR_NEEDED_SHARE", 2.0)  # none does
+    never = RewardPropagator(prior_weight="needed").fit(t)
+    assert not never.diagnostics_["prior_needed"]["needed"] and never.prior_weight_ == 0.0
+    np.testing.assert_array_equal(never.transduction_, plain.transduction_)
+    share = never.diagnostics_["prior_needed"]["weakly_reached"]
+    lab = t.labelled_mask
+    weak = ~lab & ~solve_module.reaching_nodes(plain.graph_, lab, min_weight=0.01)
+    assert share == weak.sum() / (~lab).sum()

@@ -259,9 +259,10 @@ def infer(
     prior_weight: Annotated[
         str | None,
         typer.Option(
-            help="TRAIN's link of each unlabelled node to its own inductive prediction, in "
-            "[0, 1) or auto (by held-out error); default: 0 (the paper's harmonic solution) "
-            "for --method train, auto where the default method fits TRAIN alone"
+            help="TRAIN's link of each unlabelled node to its own inductive prediction: a "
+            "weight in [0, 1), auto (chosen by held-out error) or needed (auto where the plain "
+            "solve is ill-conditioned, else 0); default: 0 (the paper's harmonic solution) "
+            "for --method train, needed where the default method fits TRAIN alone"
         ),
     ] = None,
     observations: Annotated[
@@ -393,13 +394,13 @@ def _report(
 
 
 def _prior_weight(text: str) -> float | str:
-    if text == "auto":
+    if text in ("auto", "needed"):
         return text
     try:
         return float(text)
     except ValueError:
         raise InputError(
-            "--prior-weight", f"got {text!r}", "use a number in [0, 1) or auto"
+            "--prior-weight", f"got {text!r}", "use a number in [0, 1), auto or needed"
         ) from None
 
 

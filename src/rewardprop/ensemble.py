@@ -106,9 +106,12 @@ SLOW_FACTORISATION = 20_000
 #: solve); hammer's, 1.6M in 0.1 s
 SLOW_FILL = 10_000_000
 #: TRAIN's prior weight when the stack fits it alone (beyond ``max_transitions`` or with too few
-#: labels): chosen by its held-out folds, 0.651x the paper's MSE on the study's tasks
-#: (``bench/results/prior_lead.md``), and its solve's condition number bounded
-ALONE_PRIOR = "auto"
+#: labels): chosen by its held-out folds where the plain solution is ill-conditioned, which
+#: bounds the solve's condition number (Meta-World hammer 1M: 597 s to 103 s, and 0.83x the
+#: MSE), 0 elsewhere, where the prior's extra search would cost more than the solve saves
+#: (humanoid-run 1M: 115 s to 169 s, for 0.51x the MSE: ``prior_weight="auto"`` asks for it;
+#: ``bench/results/prior_lead.md``, ``scale.md``)
+ALONE_PRIOR = "needed"
 #: ... up to this many transitions: the prior's candidates (every node's 40 nearest labelled
 #: nodes) cost 320 bytes per node and their search grows with Z, so beyond it the alone fit
 #: is the plain harmonic solution, as the 10M scale rows measure it

@@ -53,7 +53,7 @@ from rewardprop.graph.edges import check_norm, edge_weights, linear_energy
 from rewardprop.graph.features import FeatureLayout, build_layout
 from rewardprop.graph.model import EdgeModel, LabelledNeighbours
 from rewardprop.graph.neighbours import BACKENDS, NEAREST_KEPT, resolve_device
-from rewardprop.solve import SOLVERS, SolveResult, SparseGraph
+from rewardprop.solve import SOLVERS, SolveResult, SparseGraph, reaching_nodes
 from rewardprop.threads import limited_threads
 from rewardprop.validation import (
     HeldOut,
@@ -79,6 +79,14 @@ PRIOR_MEMO = 8
 #: graphs with near-closed sets it is the one whose solve costs minutes;
 #: ``bench/results/prior_lead.md``)
 PRIOR_WEIGHTS = (0.01, 0.1, 0.3, 0.6)
+#: ``prior_weight="needed"``: "auto" where at least this share of the unlabelled nodes reach a
+#: label only through edges lighter than PRIOR_NEEDED_EDGE, else 0. On the study's 10k
+#: datasets at 10 % labels (mask 0) that share was 0-0.1 % on the graphs whose plain solve
+#: converges in the first GMRES attempt (drawer-open, door-open, reach, humanoid-run, ...)
+#: and 3-40 % on those that needed more (hammer 40 %, sweep-into 25 %, walker-walk 6 %,
+#: window-open 5 %, fish-swim 3 %; ``bench/results/edge_cut_lead.csv``); hammer 100k: 6 %
+PRIOR_NEEDED_SHARE = 0.01
+PRIOR_NEEDED_EDGE = 1e-2
 #: ``prior_weight="auto"`` without held-out labels to choose by
 PRIOR_UNCHOSEN = 0.1
 #: a first validation fold of at least this many labels chooses the prior weight alone (the
@@ -117,7 +125,10 @@ PARAMETERS: dict[str, list[Constraint]] = {
     "next_observations": [BOOL],
     "episode_edges": [BOOL],
     "scale_search": [BOOL],
-    "prior_weight": [Options(("auto",)), Interval(numbers.Real, 0.0, 1.0, closed="left")],
+    "prior_weight": [
+        Options(("auto", "needed")),
+        Interval(numbers.Real, 0.0, 1.0, closed="left"),
+    ],
     "factor_weights": [
         NONE,
         Types((dict,)),
@@ -160,7 +171,11 @@ class RewardPropagator(Estimator):
         "auto" picks eta from ``PRIOR_WEIGHTS`` by the held-out folds' MSE (each fold's prior
         from the labels it keeps), and the estimate scores each fold with the weight chosen on
         the other folds (a first fold of ``PRIOR_FOLD_LABELS`` labels or more chooses alone,
-        and the other folds make the estimate).
+        and the other folds make the estimate). "needed" is "auto" where the plain solution
+        is ill-conditioned (``PRIOR_NEEDED_SHARE`` of the unlabelled nodes reach a label only
+        through edges lighter than ``PRIOR_NEEDED_EDGE``) and 0 elsewhere: the prior's search
+        of every node's nearest labels costs about half the graph's own search (humanoid-run
+        1M: 44 s), which only the ill-conditioned graphs pay back in time.
     slice_size : int or None
         The paper's sequential slices: solve each run of ``slice_size`` transitions on its own.
     validation_fraction : float, default 0.2
@@ -358,7 +373,9 @@ class RewardPropagator(Estimator):
         self.n_iter_ = 0
         self.residual_ = 0.0
         self.n_unreachable_ = 0
-        self.prior_weight_ = 0.0 if self.prior_weight == "auto" else float(self.prior_weight)
+        self.prior_weight_ = (
+            0.0 if self.prior_weight in ("auto", "needed") else float(self.prior_weight)
+        )
         self.factor_nnz_ = 0
         self.graph_: sp.csr_matrix | None = None
         self.nearest_: npt.NDArray[np.int32] | None = None
@@ -407,6 +424,18 @@ class RewardPropagator(Estimator):
 
     def _sparse(self, W: sp.csr_matrix) -> SparseGraph:
         return SparseGraph(W, self.solver, self.tol, self._device)  # type: ignore[arg-type]
+
+    def _prior_needed(self, graph: SparseGraph | DenseGraph, lab: BoolArray) -> bool:
+        """Whether the plain harmonic solution is ill-conditioned here: at least
+        PRIOR_NEEDED_SHARE of the unlabelled nodes reach a label only through edges lighter
+        than PRIOR_NEEDED_EDGE (their values hang on those links, and a solve's iterations grow
+        like one over their weight)."""
+        W = graph.W if isinstance(graph, SparseGraph) else sp.csr_matrix(graph.W)
+        weak = ~lab & ~reaching_nodes(W, lab, min_weight=PRIOR_NEEDED_EDGE)
+        share = float(weak.sum()) / max(int((~lab).sum()), 1)
+        needed = share >= PRIOR_NEEDED_SHARE
+        self.diagnostics_["prior_needed"] = {"weakly_reached": share, "needed": needed}
+        return needed
 
     def _fallback(
         self, model: EdgeModel, X: np.ndarray, rewards: F64, lab_all: BoolArray | None = None
@@ -494,13 +523,15 @@ class RewardPropagator(Estimator):
                     fit = replace(fit, theta=model.theta, energy=model.energy)
         self.diagnostics_["scale"] = scale
         del parts  # the candidate energies and indices: 16 bytes per edge, not needed again
-        uses_prior = self.prior_weight != 0
-        fallback = self._fallback(model, X, rewards, lab if uses_prior else None)
+        mode = self.prior_weight
+        if mode == "needed":
+            mode = "auto" if self._prior_needed(graph, lab) else 0.0
+        fallback = self._fallback(model, X, rewards, lab if mode != 0 else None)
         # "auto" needs a second fold when the first is large enough to be the only one
-        folds = held.folds(self.validation_folds, 2 if self.prior_weight == "auto" else 1)
+        folds = held.folds(self.validation_folds, 2 if mode == "auto" else 1)
         val_tol = max(self.tol, VALIDATION_TOL)
         val: dict[str, Any] | None = None
-        if self.prior_weight == "auto":
+        if mode == "auto":
             eta = PRIOR_UNCHOSEN
             # one fold large enough chooses alone, and the others make the estimate (as after
             # the scale search); smaller folds all choose, each scored with the others' choice
@@ -527,7 +558,7 @@ class RewardPropagator(Estimator):
                     "nested": nested or alone,
                 }
         else:
-            eta = float(self.prior_weight)
+            eta = float(mode)
         with self._stage("solve"):
             res_final = graph.solve(lab, rewards, fallback, prior_weight=eta)
         values = res_final.values
