@@ -18,32 +18,26 @@ from scale import COLUMNS, TASK
 #: the hard-data targets (issue 13): columns that all vary
 HARD_TARGETS = {100_000: (15.0, 1.5), 1_000_000: (120.0, 3.0)}
 
-#: what was measured on the hard rows that miss their targets, written next to them
+#: what was measured on the hard rows, written next to them
 HAMMER_100K = ("metaworld/hammer-v3", 100_000)
 HAMMER_1M = ("metaworld/hammer-v3", 1_000_000)
 NOT_MET: dict[tuple[str, int], str] = {
-    ("dmc/quadruped-run", 1_000_000): "0.3 s over the line, inside this VM's run-to-run "
-    "spread (up to 25 %), so a tie, not a pass: the neighbour descent in 90 dimensions is 84 s "
-    "of it (recall 0.966), the fit 17.6 s, the solve 9.6 s (100 iterations; 324 s with the "
-    "multigrid before the trap preconditioner).",
+    ("dmc/quadruped-run", 1_000_000): "Session 13's code took 120.3 s here (a tie with the "
+    "line); the neighbour descent in 90 dimensions is most of it.",
     HAMMER_100K: (
-        "2.7x over (28 varying columns, fewer than the target's 35, but still hard): the "
-        "solve is 25 s of it, 2,667 LGMRES operator applications. TRAIN's weights on hammer "
-        "are sharp (a tenth of the rows put 0.89 or more on one neighbour); over the edges "
-        "above 0.01, 57,836 of the 89,486 unknowns form one strongly connected set, and W_UU "
-        "keeps 0.9999993 of the mass or more in a tenth of the rows. Before LGMRES (code "
-        "4898e45) the row took 201.3 s, 172.5 s of it in 5,000 multigrid-preconditioned GMRES "
-        "iterations to 5.5e-8. Measured on that system: GMRES with the trap preconditioner "
-        "7.1e-8 after 3,000 iterations (34 s); a basis of 200, 3.4e-7 after 1,000; BiCGSTAB "
-        "1e-7 after 3,000; incomplete LU factors 7-38 s and short of 1e-8 after 500; pyamg "
-        "with other smoothers or without prolongator smoothing, no better; the sparse LU, "
-        "over 300 s; LGMRES with the multigrid, 1.6e-8 in 40 s."
+        "With the inductive prior (session 15): TRAIN's learned weights on hammer are sharp, "
+        "and 6.0 % of the unknowns reach a label only through edges under 0.01, so the default "
+        "fit gets the prior (`prior_weight='needed'`; weight 0.3, chosen on the first held-out "
+        "fold), which bounds the solve's condition number: 14 GMRES iterations, MSE 0.533. "
+        "Without it (session 14, code 1c4410a) the row took 39.8 s, 25 s of it in 2,667 LGMRES "
+        "operator applications on a near-closed set of 57,836 of the 89,486 unknowns, MSE "
+        "0.609; before LGMRES (code 4898e45), 201.3 s."
     ),
     HAMMER_1M: (
-        "5x over: the solve is 499 s of it, 3,193 LGMRES operator applications with the trap "
-        "preconditioner to 1e-8 (the same near-closed structure as at 100k, ten times "
-        "bigger); the graph search 43 s, the fit 19 s, the held-out folds 33 s. Not fixed "
-        "(see the 100k row)."
+        "With the prior (weight 0.6; 3.7 % of the unknowns weakly reached): 9 GMRES "
+        "iterations, MSE 0.365. Without it (code 1c4410a) 596.8 s, 499 s of it in 3,193 "
+        "LGMRES operator applications, MSE 0.441. The prior's search of every node's 40 "
+        "nearest labels and its four weights on the first fold cost 34 s of the 96 s."
     ),
 }
 
