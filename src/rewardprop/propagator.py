@@ -75,9 +75,9 @@ VALIDATION_TOL = 1e-6
 PRIOR_MEMO = 8
 #: the weights of the inductive prior that ``prior_weight="auto"`` chooses from by held-out
 #: error (0, the plain harmonic solution, is not among them: on the study's 15 datasets, mask
-#: 0, 10 % and 1 % labels, it had the highest MSE of 0, 0.001, 0.01 and 0.1 on all 30, and on
-#: graphs with near-closed sets it is the one whose solve costs minutes;
-#: ``bench/results/prior_lead.md``)
+#: 0, 10 % and 1 % labels, each of these weights had a lower MSE than 0 on 29 of the 30 runs,
+#: the exception humanoid-run at 1 % by 0.3-1.1 %, and on graphs with near-closed sets 0 is the
+#: weight whose solve costs minutes; ``bench/results/prior_lead.md``)
 PRIOR_WEIGHTS = (0.01, 0.1, 0.3, 0.6)
 #: ``prior_weight="needed"``: "auto" where at least this share of the unlabelled nodes reach a
 #: label only through edges lighter than PRIOR_NEEDED_EDGE, else 0. On the study's 10k
@@ -161,7 +161,7 @@ class RewardPropagator(Estimator):
         preconditioner (pyamg).
     exact : bool, default False
         Dense, paper-faithful computation (a full Z x Z graph); for small Z and as a test oracle.
-    prior_weight : float in [0, 1) or "auto", default 0
+    prior_weight : float in [0, 1), "auto" or "needed", default 0
         Weight eta of each unlabelled node's link to its inductive prediction (the learned
         energy's softmax over its k nearest labelled nodes), the "dongle" of Zhu, Ghahramani
         and Lafferty (2003, section 6): the solve becomes ``(I - (1 - eta) W_UU) R_U =
