@@ -24,6 +24,15 @@ HAMMER_1M = ("metaworld/hammer-v3", 1_000_000)
 NOT_MET: dict[tuple[str, int], str] = {
     ("dmc/quadruped-run", 1_000_000): "Session 13's code took 120.3 s here (a tie with the "
     "line); the neighbour descent in 90 dimensions is most of it.",
+    ("dmc/humanoid-run", 10_000_000): (
+        "The 16 GiB line is missed by 4.3 GiB: the standardised features are float64 (10M x 88 "
+        "columns: 6.6 GiB) and the neighbour descent in 88 dimensions holds about 1 GiB per "
+        "million nodes while it runs (21.2 GB resident for about 11 minutes; 1,076 s of the "
+        "1,650 s). Beyond 2M transitions the default's fit has no prior (its candidates would "
+        "add 3 GiB). MSE 5.8e-7 (1M: 7.3e-7). Pool: 9 more chunks of 1,000 episodes, seeds "
+        "1-9, beside the committed 1M pool (`--pool-only --sizes 10000000`, run three times "
+        "on two cores, 660-817 s a chunk)."
+    ),
     HAMMER_100K: (
         "With the inductive prior (session 15): TRAIN's learned weights on hammer are sharp, "
         "and 6.0 % of the unknowns reach a label only through edges under 0.01, so the default "
@@ -186,6 +195,7 @@ def targets(rows: list[dict[str, Any]]) -> list[str]:
                 "drawer-open's): " + ("met" if ok else "not met") + f"; {r['backend']} recall "
                 f"{r['recall']:.3f}; solver {r['solver']}, {r['n_iter']} iterations, residual "
                 f"{r['residual']:.1e}."
+                + (f" {NOT_MET[r['task'], r['Z']]}" if (r["task"], r["Z"]) in NOT_MET else "")
             )
     by = {(r["Z"], r["mode"]): r for r in rows if r["task"] == TASK}
     # the easy data's read-to-write targets: (Z, seconds, GiB)
@@ -233,6 +243,17 @@ def targets(rows: list[dict[str, Any]]) -> list[str]:
 #: what each change bought at 1M (the same command, this machine)
 HISTORY = [
     "## What each change bought (1M row)",
+    "",
+    "Session 15 (AMD EPYC, nothing else running; default rows with `code` 456c4d6, the "
+    "humanoid-run 10M row f5111c1): the default's fit beyond 50,000 transitions gets TRAIN's "
+    "inductive prior where its graph is ill-conditioned (`prior_weight='needed'`: 1 % or "
+    "more of the unlabelled nodes reach a label only through edges under 0.01), which bounds "
+    "the solve's condition number. Hammer 100k 39.8 s to 12.6 s and 1M 596.8 s to 96.3 s, "
+    "MSE 0.609 to 0.533 and 0.441 to 0.365; quadruped-run 10k 16.0 s to 2.1 s. The other "
+    "rows keep the plain solve (their share is 0-0.1 %). The `prior auto` rows give every "
+    "graph the prior: humanoid-run 1M 168.9 s at 0.51x the MSE (the prior's search of every "
+    "node's nearest labels, 44 s in 88 dimensions). First 10M row on data whose columns all "
+    "vary: humanoid-run, 27.5 min and 20.29 GiB.",
     "",
     "Session 14 (AMD EPYC, nothing else running; code 0139c34): below 20,000 unknowns, GMRES "
     "preconditioned by incomplete LU factors (scipy's spilu, SuperLU ILUTP without pivoting; "
