@@ -20,11 +20,10 @@ import warnings
 from pathlib import Path
 from typing import Any
 
-import numpy as np
-
 from common import code_version, cpu_model, study_dataset
 from reward_accuracy import TASKS, TRANSITIONS
 from runner import CsvTable
+from scale import WORK, read_truth, scale_input
 
 RESULTS = Path(__file__).parent / "results"
 CSV = RESULTS / "edge_cut_lead.csv"
@@ -94,11 +93,9 @@ def main() -> None:
                     run = masked_run(data, "train", ratio, 0)
                 rows.append(row(task, ratio, cut, run.model, run.mse, time.perf_counter() - t0))
                 print(rows[-1], flush=True)
-    work = Path(__file__).parent / "data" / "scale_work"
     for z in args.hammer:
-        src = read_dataset(work / f"in_metaworld_hammer-v3_{z}.npz")
-        with np.load(work / f"truth_metaworld_hammer-v3_{z}.npz") as f:
-            truth = {k: f[k] for k in f.files}
+        src_path, truth_path = scale_input("metaworld/hammer-v3", z, WORK)
+        src, truth = read_dataset(src_path), read_truth(truth_path)
         for cut in CUTS:
             with_cut(cut)
             t0 = time.perf_counter()

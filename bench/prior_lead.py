@@ -23,6 +23,7 @@ import numpy as np
 from common import code_version, cpu_model, machines_line, study_dataset
 from reward_accuracy import TASKS, TRANSITIONS
 from runner import CsvTable
+from scale import WORK, read_truth, scale_input
 
 RESULTS = Path(__file__).parent / "results"
 CSV = RESULTS / "prior_lead.csv"
@@ -141,11 +142,9 @@ def main() -> None:
                     run = masked_run(data, "train", ratio, 0, {"prior_weight": _prior(prior)})
                 tab.append(row(task, ratio, prior, run.model, run.mse, time.perf_counter() - t0))
                 print(tab.read()[-1], flush=True)
-    work = Path(__file__).parent / "data" / "scale_work"
     for z in args.hammer:
-        src = read_dataset(work / f"in_metaworld_hammer-v3_{z}.npz")
-        with np.load(work / f"truth_metaworld_hammer-v3_{z}.npz") as f:
-            truth = {k: f[k] for k in f.files}
+        src_path, truth_path = scale_input("metaworld/hammer-v3", z, WORK)
+        src, truth = read_dataset(src_path), read_truth(truth_path)
         for prior in ("0", "auto"):
             name = f"hammer {z}"
             if (name, 0.1, prior) in done:

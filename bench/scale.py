@@ -31,6 +31,8 @@ from rewardprop.ensemble import ALONE_PRIOR, ALONE_PRIOR_MAX
 from runner import CsvTable, emit_result, optional_float, result_of
 
 HERE = Path(__file__).parent
+#: the sliced and masked inputs of the rows, their hidden rewards and outputs
+WORK = HERE / "data" / "scale_work"
 TASK = "metaworld/drawer-open-v3"
 POOL_EPISODES = 2000
 
@@ -190,6 +192,12 @@ def scale_input(task: str, z: int, work: Path) -> tuple[Path, Path]:
     return src, truth_path
 
 
+def read_truth(path: Path) -> dict[str, np.ndarray]:
+    """The hidden rewards :func:`scale_input` wrote (``score_rewards``' TRUTH)."""
+    with np.load(path) as f:
+        return {k: f[k] for k in f.files}
+
+
 def run_one(task: str, z: int, mode: str, threads: int, work: Path) -> dict[str, Any]:
     """In a fresh process: slice, mask, write, then time `infer` stage by stage."""
     from rewardprop.data.io import read_dataset, write_dataset
@@ -215,9 +223,7 @@ def run_one(task: str, z: int, mode: str, threads: int, work: Path) -> dict[str,
     t0 = time.perf_counter()
     write_dataset(model.transform(data), work / f"out_{tag}{z}_{mode}.npz")
     write_s = time.perf_counter() - t0
-    with np.load(truth_path) as f:
-        truth = {k: f[k] for k in f.files}
-    score = score_rewards(model.transduction_, truth)
+    score = score_rewards(model.transduction_, read_truth(truth_path))
     st = model.diagnostics_["seconds"]
     d = model.diagnostics_
     search_fit = float(d.get("fit_search_seconds", 0.0))
@@ -281,7 +287,7 @@ def main() -> None:
         out = HERE / "results"
         write_report(results_table(out / "scale.csv").read(), args, out)
         return
-    work = HERE / "data" / "scale_work"
+    work = WORK
     work.mkdir(parents=True, exist_ok=True)
     if args.one:
         row = run_one(args.task, int(args.one[0]), args.one[1], args.threads, work)

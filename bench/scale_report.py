@@ -18,10 +18,10 @@ from scale import COLUMNS, TASK
 #: the hard-data targets (issue 13): columns that all vary
 HARD_TARGETS = {100_000: (15.0, 1.5), 1_000_000: (120.0, 3.0)}
 
-#: what was measured on the hard rows, written next to them
+#: what was measured on the hard rows, met or not, written next to them
 HAMMER_100K = ("metaworld/hammer-v3", 100_000)
 HAMMER_1M = ("metaworld/hammer-v3", 1_000_000)
-NOT_MET: dict[tuple[str, int], str] = {
+ROW_NOTES: dict[tuple[str, int], str] = {
     ("dmc/quadruped-run", 1_000_000): "Session 13's code took 120.3 s here (a tie with the "
     "line); the neighbour descent in 90 dimensions is most of it.",
     ("dmc/humanoid-run", 10_000_000): (
@@ -183,7 +183,7 @@ def targets(rows: list[dict[str, Any]]) -> list[str]:
                 f"{r['total_s']:.1f} s and {r['peak_rss_gib']:.2f} GiB (target {sec:g} s, "
                 f"{gib:g} GiB): " + ("met" if ok else "not met") + f"; solver {r['solver']}, "
                 f"{r['n_iter']} iterations, residual {r['residual']:.1e}."
-                + (f" {NOT_MET[r['task'], r['Z']]}" if (r["task"], r["Z"]) in NOT_MET else "")
+                + (f" {ROW_NOTES[r['task'], r['Z']]}" if (r["task"], r["Z"]) in ROW_NOTES else "")
             )
     for r in rows:
         if r["task"] != TASK and r["mode"] == "default" and r["Z"] == 10_000_000:
@@ -195,7 +195,7 @@ def targets(rows: list[dict[str, Any]]) -> list[str]:
                 "drawer-open's): " + ("met" if ok else "not met") + f"; {r['backend']} recall "
                 f"{r['recall']:.3f}; solver {r['solver']}, {r['n_iter']} iterations, residual "
                 f"{r['residual']:.1e}."
-                + (f" {NOT_MET[r['task'], r['Z']]}" if (r["task"], r["Z"]) in NOT_MET else "")
+                + (f" {ROW_NOTES[r['task'], r['Z']]}" if (r["task"], r["Z"]) in ROW_NOTES else "")
             )
     by = {(r["Z"], r["mode"]): r for r in rows if r["task"] == TASK}
     # the easy data's read-to-write targets: (Z, seconds, GiB)

@@ -424,7 +424,6 @@ class StackedRewards(Estimator):
         no estimate of its own (``train/stop`` still holds out TRAIN's default share of the
         labels to stop its fit early, but solves no estimate folds)."""
         base, flag = split_member(name)
-        extra = self.member_params or {}
         if validation_fraction is not None:
             own: dict[str, Any] = {"validation_fraction": validation_fraction}
         elif stops_early(name):
@@ -434,10 +433,15 @@ class StackedRewards(Estimator):
         params = {
             "next_observations": self.next_observations_ if flag is None else flag,
             **own,
-            **extra.get(base, {}),
-            **(extra.get(name, {}) if name != base else {}),
+            **self._asked(name),
         }
         return make_method(base, random_state=seed, **params)
+
+    def _asked(self, name: str) -> dict[str, Any]:
+        """The ``member_params`` of a member: its method's, then its own name's."""
+        extra = self.member_params or {}
+        base = split_member(name)[0]
+        return {**extra.get(base, {}), **(extra.get(name, {}) if name != base else {})}
 
     def _effective_members(self) -> tuple[str, ...]:
         """The members, less those that repeat an earlier one once ``next_observations`` is
@@ -840,10 +844,7 @@ class StackedRewards(Estimator):
             # only when asked for (TRAIN with them at 10k: 0.94x the MSE, geometric mean)
             self.next_observations_ = False
         est = self._member(name, seed, self.validation_fraction)
-        extra = self.member_params or {}
-        base = split_member(name)[0]
-        asked = {**extra.get(base, {}), **extra.get(name, {})}
-        if base == "train" and "prior_weight" not in asked:
+        if split_member(name)[0] == "train" and "prior_weight" not in self._asked(name):
             prior = ALONE_PRIOR if len(t) <= ALONE_PRIOR_MAX else 0.0
             est.set_params(prior_weight=prior)
             self.diagnostics_["alone_prior"] = prior
