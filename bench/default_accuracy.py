@@ -52,6 +52,9 @@ VARIANTS: dict[str, dict[str, Any]] = {
         "final": "refit",
         "members": ("train", "mlp", "phi_gcn", "mlp-next", "phi_gcn-next"),
     },
+    # TRAIN with the inductive prior (``train/prior``) in place of the paper's TRAIN, or beside it
+    "prior": {"members": ("train/prior", "mlp", "phi_gcn")},
+    "prior4": {"members": ("train", "mlp", "phi_gcn", "train/prior")},
     # the default itself, keeping every candidate's answer and fold predictions in
     # ``data/candidates/`` (``default_selection.py`` replays choice rules on them)
     "candidates": {"keep_candidates": True},

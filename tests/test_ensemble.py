@@ -57,7 +57,7 @@ def test_fold_seeds_average_the_networks_fold_fits_only(
     members = list(ensemble.DEFAULT_MEMBERS)
     # one more fit per fold for each network member (mlp, phi_gcn), none for TRAIN
     assert two.diagnostics_["fits"] == one.diagnostics_["fits"] + 3 * 2
-    t = members.index("train")
+    t = members.index("train/prior")
     np.testing.assert_array_equal(two.oof_[t], one.oof_[t])
     for name in ("mlp", "phi_gcn"):
         assert not np.allclose(two.oof_[members.index(name)], one.oof_[members.index(name)])
@@ -91,7 +91,7 @@ def test_given_rewards_bit_for_bit_and_range(
 
 
 def test_choice_weights_and_estimate_are_reported(fitted: StackedRewards) -> None:
-    members = ("train", "mlp", "phi_gcn")
+    members = ensemble.DEFAULT_MEMBERS
     candidates = {*members, STACK, STACK_GRAPH}
     assert set(fitted.cv_mse_) == candidates
     # the default blends the candidates: weights on the simplex, at least one of them used
@@ -107,7 +107,7 @@ def test_choice_weights_and_estimate_are_reported(fitted: StackedRewards) -> Non
     assert np.isfinite(v["mse"]) and v["mse"] > 0 and -1 <= v["pearson"] <= 1
     d = fitted.diagnostics_
     assert d["fits"] == 9 and d["n_folds"] == 3 and "degraded" not in d
-    assert {"fit train", "fit mlp", "fit phi_gcn", "combine", "total"} <= set(d["seconds"])
+    assert {"fit train/prior", "fit mlp", "fit phi_gcn", "combine", "total"} <= set(d["seconds"])
     json.dumps({k: v for k, v in d.items() if k != "outer_folds"})
 
 
@@ -255,7 +255,7 @@ def test_degrades_with_a_warning_and_a_record() -> None:
     t, _ = smooth_dataset(n=200, label_ratio=0.3, seed=6)
     with pytest.warns(UserWarning, match="stack degraded.*max_transitions=100"):
         est = fast(max_transitions=100).fit(t)
-    assert est.chosen_ == "train" and "max_transitions" in est.diagnostics_["degraded"]
+    assert est.chosen_ == "train/prior" and "max_transitions" in est.diagnostics_["degraded"]
     assert est.validation_["n"] > 0  # the member's own held-out estimate
     # beyond the size limit TRAIN is fitted as the scale study measures it: no next states,
     # unless they were asked for
@@ -279,7 +279,7 @@ def test_degrades_with_a_warning_and_a_record() -> None:
         warnings.simplefilter("always")
         est = fast().fit(few)
     assert any("stack degraded: only" in str(w.message) for w in caught)
-    assert est.chosen_ == "train" and "given rewards" in est.diagnostics_["degraded"]
+    assert est.chosen_ == "train/prior" and "given rewards" in est.diagnostics_["degraded"]
     lab = few.labelled_mask
     np.testing.assert_array_equal(est.transduction_[lab], np.asarray(few.rewards)[lab])
 
@@ -430,6 +430,55 @@ def test_an_early_stopped_train_member(monkeypatch: pytest.MonkeyPatch) -> None:
     np.testing.assert_array_equal(est.transduction_[lab], np.asarray(t.rewards)[lab])
     with pytest.raises(InputError) as info:
         StackedRewards(members=("mlp/stop",)).fit(t)
+    assert info.value.field == "members"
+
+
+def test_a_train_member_with_the_prior(monkeypatch: pytest.MonkeyPatch) -> None:
+    """``train/prior``: its fits solve with the prior, so do the stack's sub-fold solves and
+    re-solves on its graphs, and none of its out-of-fold predictions depends on its own
+    reward (each solve's prior comes from that solve's labels)."""
+    from rewardprop import solve as solve_module
+    from rewardprop.propagator import PRIOR_UNCHOSEN
+
+    made: list[tuple[str, dict[str, Any]]] = []
+    real_make = ensemble.make_method
+
+    def spy_make(name: str, **params: Any) -> Any:
+        made.append((name, params))
+        return real_make(name, **params)
+
+    etas: list[float] = []
+    real_solve = solve_module.harmonic_solve
+
+    def spy_solve(*args: Any, **kwargs: Any) -> Any:
+        etas.append(float(kwargs.get("prior_weight", 0.0)))
+        return real_solve(*args, **kwargs)
+
+    monkeypatch.setattr(ensemble, "make_method", spy_make)
+    monkeypatch.setattr(solve_module, "harmonic_solve", spy_solve)
+    t, _ = smooth_dataset(n=200, label_ratio=0.3, seed=5)
+    members = ("train/prior", "mlp")
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        est = fast(members=members, random_state=3).fit(t)
+    trains = [p for name, p in made if name == "train"]
+    assert len(trains) == 3 and all(p["prior_weight"] == PRIOR_UNCHOSEN for p in trains)
+    assert all(p["k"] == FAST["train"]["k"] for p in trains)  # the method's params reach it
+    # the fold fits' own solves, the 3 x 3 sub-fold solves and the re-solves: all with it
+    assert etas.count(PRIOR_UNCHOSEN) >= 3 + 3 * est.train_subfolds
+    lab = t.labelled_mask
+    np.testing.assert_array_equal(est.transduction_[lab], np.asarray(t.rewards)[lab])
+    assert {"train/prior", "mlp", STACK, STACK_GRAPH} <= set(est.cv_mse_)
+    lab_idx = np.flatnonzero(lab)
+    rewards = np.array(t.rewards)
+    rewards[lab_idx[5]] += 0.5
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        moved = fast(members=members, random_state=3).fit(t.with_rewards(rewards, labelled=lab))
+    np.testing.assert_array_equal(moved.oof_[:, 5], est.oof_[:, 5])
+    assert not np.array_equal(moved.oof_[0], est.oof_[0])
+    with pytest.raises(InputError) as info:
+        StackedRewards(members=("mlp/prior",)).fit(t)
     assert info.value.field == "members"
 
 

@@ -698,6 +698,28 @@ def test_prior_zero_is_the_papers_solution_and_a_prior_moves_toward_the_predicti
     assert gaps == sorted(gaps, reverse=True) and gaps[-1] < 0.25 * gaps[0]
 
 
+def test_prior_values_are_the_prior_of_the_final_solve_and_follow_the_labels_given() -> None:
+    t, _ = smooth_dataset(n=800, obs_dim=4, label_ratio=0.1, seed=6)
+    lab = t.labelled_mask
+    r = np.asarray(t.rewards, dtype=np.float64)
+    est = RewardPropagator(validation_fraction=0, prior_weight=0.3, tol=1e-12).fit(t)
+    prior = est.prior_values(lab, r)
+    assert np.array_equal(prior[lab], r[lab])
+    assert prior[~lab].min() >= r[lab].min() and prior[~lab].max() <= r[lab].max()
+    again = harmonic_solve(est.graph_, lab, r, fallback=prior, prior_weight=0.3, tol=1e-12)
+    # the fit's own prior takes float32 energies from the neighbour search: 1e-7 apart
+    np.testing.assert_allclose(again.values[~lab], est.transduction_[~lab], rtol=0, atol=1e-5)
+    # another set of labels (a subset, as the stack's re-solves hide a part of a fold): the
+    # prior of a node it hides does not depend on that node's reward
+    fewer = lab.copy()
+    fewer[np.flatnonzero(lab)[:20]] = False
+    moved = r.copy()
+    moved[np.flatnonzero(lab)[:20]] += 5.0
+    a, b = est.prior_values(fewer, r), est.prior_values(fewer, moved)
+    np.testing.assert_array_equal(a[~fewer], b[~fewer])
+    assert not np.array_equal(a[~fewer], prior[~fewer])
+
+
 def test_auto_prior_chooses_by_the_held_out_folds_and_reproduces() -> None:
     from rewardprop.propagator import PRIOR_WEIGHTS
 

@@ -76,6 +76,7 @@ from rewardprop.estimator import (
     trivial_transduction,
 )
 from rewardprop.metrics import pearson
+from rewardprop.propagator import PRIOR_UNCHOSEN
 from rewardprop.seeding import make_rng
 from rewardprop.threads import limited_threads, usable_cores
 from rewardprop.validation import HeldOutPredictions
@@ -84,8 +85,11 @@ F64 = npt.NDArray[np.float64]
 BoolArray = npt.NDArray[np.bool_]
 IntArray = npt.NDArray[np.int64]
 
-#: the members of the default method
-DEFAULT_MEMBERS = ("train", "mlp", "phi_gcn")
+#: the members of the default method. TRAIN with the inductive prior in place of the paper's
+#: TRAIN: at 1 % labels (15 tasks x 3 masks) 0.958x the MSE (geometric mean; better on 27 of
+#: 45) in 0.4x the time, the prior bounding the solves' condition number
+#: (``bench/results/default_accuracy.md``, ``stack:prior``)
+DEFAULT_MEMBERS = ("train/prior", "mlp", "phi_gcn")
 #: below this many given rewards the folds are too small to weigh members: the first member
 #: is fitted alone
 MIN_LABELS = 30
@@ -211,6 +215,14 @@ NEXT_SUFFIXES = {"+next": True, "-next": False}
 #: refitted) was 0.22x the default's MSE on fish-swim but 1.16x on hammer at 10 % and 1.9x at
 #: 1 %, at 1.6x the cost: not in the default
 STOP = "/stop"
+#: a TRAIN member named ``train/prior`` solves with the inductive prior (``prior_weight``,
+#: ``PRIOR_UNCHOSEN`` unless ``member_params`` set it: the fold fits hold no labels out to
+#: choose one by); the stack's extra solves on its fold graphs (the sub-fold refinement, the
+#: re-solve with every given reward) use each fold fit's own weight and prior, predicted
+#: from the labels that fit was given
+PRIOR = "/prior"
+#: the flags a TRAIN member's name may carry, in any order
+TRAIN_FLAGS = (STOP, PRIOR)
 
 
 def split_member(name: str) -> tuple[str, bool | None]:
@@ -221,14 +233,19 @@ def split_member(name: str) -> tuple[str, bool | None]:
         if name.endswith(suffix):
             name, flag = name[: -len(suffix)], value
             break
-    if name.endswith(STOP):
-        name = name[: -len(STOP)]
+    while any(name.endswith(f) for f in TRAIN_FLAGS):
+        name = next(name[: -len(f)] for f in TRAIN_FLAGS if name.endswith(f))
     return name, flag
 
 
 def stops_early(name: str) -> bool:
     """Whether a member name asks for TRAIN's early-stopped fit (``train/stop``)."""
     return split_member(name)[0] == "train" and STOP in name
+
+
+def has_prior(name: str) -> bool:
+    """Whether a member name asks for TRAIN with the inductive prior (``train/prior``)."""
+    return split_member(name)[0] == "train" and PRIOR in name
 
 
 def _check_members(value: Any) -> None:
@@ -240,8 +257,9 @@ def _check_members(value: Any) -> None:
             raise ValueError(
                 f"unknown member {name!r}: use a method name, optionally with +next or -next"
             )
-        if STOP in name and split_member(name)[0] != "train":
-            raise ValueError(f"member {name!r}: only train takes {STOP}")
+        for f in TRAIN_FLAGS:
+            if f in name and split_member(name)[0] != "train":
+                raise ValueError(f"member {name!r}: only train takes {f}")
     if len(set(value)) != len(value):
         raise ValueError("members repeat")
 
@@ -263,11 +281,14 @@ class StackedRewards(Estimator):
 
     Parameters
     ----------
-    members : tuple of str, default ("train", "mlp", "phi_gcn")
+    members : tuple of str, default ("train/prior", "mlp", "phi_gcn")
         Method names (as for :func:`rewardprop.baselines.make_method`), optionally ending in
         ``+next``/``-next``; ``train/stop`` is TRAIN with its fit early-stopped on a hold-out
-        of the labels it is given. The first TRAIN member's graph carries the ``stack_graph``
-        candidate; without one that candidate is left out.
+        of the labels it is given, ``train/prior`` TRAIN with the inductive prior
+        (``prior_weight=PRIOR_UNCHOSEN`` unless ``member_params`` set one; every extra
+        solve on its graphs predicts its prior from that solve's own labels). The first
+        TRAIN member's graph carries the ``stack_graph`` candidate; without one that
+        candidate is left out.
     n_folds : int, default 3
         K: each member is fitted K times, each with one fold of the given rewards hidden.
         At least 3 (the nested estimate cross-validates among the other K-1 folds).
@@ -430,6 +451,8 @@ class StackedRewards(Estimator):
             own = {"validation_folds": 0}
         else:
             own = {"validation_fraction": 0.0}
+        if has_prior(name):
+            own["prior_weight"] = PRIOR_UNCHOSEN
         params = {
             "next_observations": self.next_observations_ if flag is None else flag,
             **own,
@@ -447,10 +470,15 @@ class StackedRewards(Estimator):
         """The members, less those that repeat an earlier one once ``next_observations`` is
         settled (``mlp-next`` beside ``mlp`` on a dataset without next states)."""
         out: list[str] = []
-        seen: set[tuple[str, bool, bool]] = set()
+        seen: set[tuple[str, bool, bool, bool]] = set()
         for name in self.members:
             base, flag = split_member(name)
-            config = (base, self.next_observations_ if flag is None else flag, stops_early(name))
+            config = (
+                base,
+                self.next_observations_ if flag is None else flag,
+                stops_early(name),
+                has_prior(name),
+            )
             if config not in seen:
                 seen.add(config)
                 out.append(name)
@@ -524,10 +552,13 @@ class StackedRewards(Estimator):
         miss = ~lab
         # each fold fit's predictions at the missing rewards (the nested estimate's correction)
         fold_miss = np.zeros((M, K, int(miss.sum())))
-        # every TRAIN member's fold graphs and answers (graph None: no usable graph)
+        # every TRAIN member's fold graphs, answers and priors (graph None: no usable graph)
         is_train = [split_member(name)[0] == "train" for name in members]
         t_graphs: list[list[Any]] = [[] for _ in members]
         t_answers: list[list[F64]] = [[] for _ in members]
+        # each TRAIN fold fit's prior weight, and the fit (whose edge model predicts the
+        # prior from a solve's own labels): its graph's extra solves use them
+        t_priors: list[list[tuple[float, Any]]] = [[] for _ in members]
         seen: list[list[IntArray]] = [[] for _ in members]
         self._n_subfold_solves = 0
         self._n_solves_unreachable = 0
@@ -611,10 +642,12 @@ class StackedRewards(Estimator):
                         graph = getattr(est, "graph_", None)
                         t_graphs[m].append(None if slow else graph)
                         t_answers[m].append(values)
+                        prior = _prior_of(est)
+                        t_priors[m].append(prior)
                         if graph is not None and not slow and self.train_subfolds > 1:
                             t1 = time.perf_counter()
                             oof[m, fold] = self._subfold_oof(
-                                graph, lab, rewards, fold, values, perms[k]
+                                graph, lab, rewards, fold, values, perms[k], prior
                             )
                             seconds["sub-fold solves"] = seconds.get("sub-fold solves", 0.0) + (
                                 time.perf_counter() - t1
@@ -672,11 +705,16 @@ class StackedRewards(Estimator):
             def train_missing(m: int, k: int) -> F64:
                 if (m, k) not in resolved:
                     g, ans = t_graphs[m][k], t_answers[m][k]
+                    eta, fitted = t_priors[m][k]
                     resolved[m, k] = (
                         ans[miss]
                         if g is None
-                        else combiner.solve(g, lab, rewards, fallback=ans)[miss]
-                    )
+                        else combiner.solve(
+                            g, lab, rewards,
+                            fallback=ans if fitted is None else fitted.prior_values(lab, rewards),
+                            prior_weight=eta, x0=ans,
+                        )[miss]
+                    )  # fmt: skip
                 return resolved[m, k]
 
             keep_all = bool(self.keep_candidates)
@@ -813,19 +851,26 @@ class StackedRewards(Estimator):
         fold: IntArray,
         fallback: F64,
         perm: IntArray,
+        prior: tuple[float, Any] = (0.0, None),
     ) -> F64:
         """TRAIN's out-of-fold predictions at ``fold`` with every other given reward known:
         the graph's weights were learned without the fold, and each part of the fold is
         solved for with the fold's other parts given (cheap, and close to the density of the
-        final solve, where every given reward is known; the other members' folds cost a fit)."""
+        final solve, where every given reward is known; the other members' folds cost a fit).
+        With a ``prior`` (the fold fit's weight, and the fit) each solve's prior is predicted
+        from that solve's own labels."""
         from rewardprop.solve import harmonic_solve
 
+        eta, fitted = prior
         out = np.empty(fold.size)
         parts = np.array_split(perm, self.train_subfolds)
         for part in parts:
             known = lab.copy()
             known[fold[part]] = False
-            res = harmonic_solve(graph, known, rewards, fallback=fallback, x0=fallback, warn=False)
+            g = fallback if fitted is None else fitted.prior_values(known, rewards)
+            res = harmonic_solve(
+                graph, known, rewards, fallback=g, x0=fallback, warn=False, prior_weight=eta
+            )
             self._n_solves_unreachable += res.n_unreachable > 0
             out[part] = res.values[fold[part]]
             self._n_subfold_solves += 1
@@ -880,6 +925,13 @@ class StackedRewards(Estimator):
         return t.with_rewards(
             np.where(t.labelled_mask, t.rewards, self.transduction_), labelled=t.labelled_mask
         )
+
+
+def _prior_of(est: Any) -> tuple[float, Any]:
+    """A TRAIN fit's prior weight and the fit that predicts its prior (0 and None for the
+    plain harmonic solution)."""
+    eta = float(getattr(est, "prior_weight_", 0.0))
+    return (eta, est) if eta > 0 and hasattr(est, "prior_values") else (0.0, None)
 
 
 def _slow_graph(train_fits: list[Any]) -> str:
@@ -1059,12 +1111,22 @@ class _Combiner:
         w, _ = nnls(X - xm, y - ym)
         return w, ym - float(w @ xm)
 
-    def solve(self, graph: Any, known: BoolArray, values: F64, fallback: F64 | None = None) -> F64:
+    def solve(
+        self,
+        graph: Any,
+        known: BoolArray,
+        values: F64,
+        fallback: F64 | None = None,
+        prior_weight: float = 0.0,
+        x0: F64 | None = None,
+    ) -> F64:
         from rewardprop.solve import harmonic_solve
 
         self.n_solves += 1
         # counted, reported once by the estimator
-        res = harmonic_solve(graph, known, values, fallback=fallback, warn=False)
+        res = harmonic_solve(
+            graph, known, values, fallback=fallback, warn=False, prior_weight=prior_weight, x0=x0
+        )
         self.n_unreachable += res.n_unreachable > 0
         out: F64 = res.values
         return out

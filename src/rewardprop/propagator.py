@@ -628,6 +628,23 @@ class RewardPropagator(Estimator):
         if not hasattr(self, "transduction_"):
             raise RuntimeError("this RewardPropagator is not fitted yet: call fit first")
 
+    def prior_values(self, labelled: BoolArray, rewards: F64) -> F64:
+        """The inductive prior of every node outside ``labelled``, predicted from the rewards
+        at ``labelled`` (any labels of this fit's transitions) with the learned edge model;
+        ``rewards`` where labelled. What a solve on ``graph_`` with other labels than the
+        fit's needs for its prior (the stack's re-solves)."""
+        self._check_fitted()
+        lab = np.asarray(labelled, dtype=bool)
+        r = np.asarray(rewards, dtype=np.float64)
+        lab_idx = np.flatnonzero(lab)
+        out = r.copy()
+        X = self.features_
+        pred = self.edge_model_.predict(
+            X[~lab], X[lab_idx], r[lab_idx], k=min(self.k, lab_idx.size)
+        )
+        out[~lab] = np.clip(pred, r[lab_idx].min(), r[lab_idx].max())
+        return out
+
     def predict(
         self,
         observations: np.ndarray,
