@@ -52,9 +52,10 @@ VARIANTS: dict[str, dict[str, Any]] = {
         "final": "refit",
         "members": ("train", "mlp", "phi_gcn", "mlp-next", "phi_gcn-next"),
     },
-    # TRAIN with the inductive prior (``train/prior``) in place of the paper's TRAIN, or beside it
+    # TRAIN with the inductive prior in place of the paper's TRAIN (the default since)
     "prior": {"members": ("train/prior", "mlp", "phi_gcn")},
-    "prior4": {"members": ("train", "mlp", "phi_gcn", "train/prior")},
+    # the default's members (TRAIN with the prior) and both networks also without the next state
+    "both": {"members": ("train/prior", "mlp", "phi_gcn", "mlp-next", "phi_gcn-next")},
     # the default itself, keeping every candidate's answer and fold predictions in
     # ``data/candidates/`` (``default_selection.py`` replays choice rules on them)
     "candidates": {"keep_candidates": True},

@@ -304,6 +304,12 @@ def test_cli_end_to_end(tmp_path: Path, dataset: Path) -> None:
     report = json.loads(rep.read_text())
     assert report["method"] == "StackedRewards"
     assert report["validation"]["n"] == 90 and report["validation"]["folds"] == 3
+    # its TRAIN member's prior weight (ensemble.PRIOR: PRIOR_UNCHOSEN), in each fold fit
+    from rewardprop.propagator import PRIOR_UNCHOSEN
+
+    assert report["prior_weight"] == PRIOR_UNCHOSEN
+    solves = report["diagnostics"]["train_fold_solves"]
+    assert [s["prior_weight"] for s in solves] == [PRIOR_UNCHOSEN] * 3
     res = runner.invoke(app, ["score", str(out), str(truth), "--json"])
     assert res.exit_code == 0, res.output
     scores = json.loads(res.output)

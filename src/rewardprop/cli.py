@@ -262,7 +262,8 @@ def infer(
             help="TRAIN's link of each unlabelled node to its own inductive prediction: a "
             "weight in [0, 1), auto (chosen by held-out error) or needed (auto where the plain "
             "solve is ill-conditioned, else 0); default: 0 (the paper's harmonic solution) "
-            "for --method train, needed where the default method fits TRAIN alone"
+            "for --method train, 0.1 for the default method's TRAIN member, needed where it "
+            "fits TRAIN alone"
         ),
     ] = None,
     observations: Annotated[
@@ -386,11 +387,23 @@ def _report(
         "residual": getattr(model, "residual_", None),
         "solver": getattr(model, "solver_", None),
         "n_unreachable": getattr(model, "n_unreachable_", None),
-        "prior_weight": getattr(getattr(model, "alone_", model), "prior_weight_", None),
+        "prior_weight": _used_prior(model),
         "chosen": getattr(model, "chosen_", None),
         "diagnostics": {k: v for k, v in diagnostics.items() if k != "seconds"},
         "seconds": seconds,
     }
+
+
+def _used_prior(model: Any) -> float | None:
+    """The prior weight TRAIN solved with: its own, the stack's alone fit's, or that of the
+    stack's first TRAIN fold fit (None without TRAIN)."""
+    alone = getattr(model, "alone_", None)
+    if alone is not None or hasattr(model, "prior_weight_"):
+        eta = getattr(alone if alone is not None else model, "prior_weight_", None)
+    else:
+        solves = getattr(model, "diagnostics_", {}).get("train_fold_solves") or [{}]
+        eta = solves[0].get("prior_weight")
+    return None if eta is None else float(eta)
 
 
 def _prior_weight(text: str) -> float | str:

@@ -86,9 +86,9 @@ BoolArray = npt.NDArray[np.bool_]
 IntArray = npt.NDArray[np.int64]
 
 #: the members of the default method. TRAIN with the inductive prior in place of the paper's
-#: TRAIN: at 1 % labels (15 tasks x 3 masks) 0.958x the MSE (geometric mean; better on 27 of
-#: 45) in 0.4x the time, the prior bounding the solves' condition number
-#: (``bench/results/default_accuracy.md``, ``stack:prior``)
+#: TRAIN (session 16): over the study's 225 runs (15 tasks x 5 label ratios x 3 masks) 0.943x
+#: the MSE of the stack with the paper's TRAIN (geometric mean; 0.958x at 1 %, 0.874x at 5 %,
+#: 0.949x at 10 %; ``bench/results/reward_accuracy.md``, ``default_accuracy.md``)
 DEFAULT_MEMBERS = ("train/prior", "mlp", "phi_gcn")
 #: below this many given rewards the folds are too small to weigh members: the first member
 #: is fitted alone
@@ -614,8 +614,10 @@ class StackedRewards(Estimator):
                 self.diagnostics_["slow_graph"] = slow
             self.diagnostics_["train_fold_solves"] = [
                 {
+                    "member": members[m],
                     "solver": getattr(fits[k * M + m][0], "solver_", ""),
                     "factor_nnz": int(getattr(fits[k * M + m][0], "factor_nnz_", 0)),
+                    "prior_weight": float(getattr(fits[k * M + m][0], "prior_weight_", 0.0)),
                 }
                 for k in range(K)
                 for m in range(M)
@@ -712,7 +714,7 @@ class StackedRewards(Estimator):
                         else combiner.solve(
                             g, lab, rewards,
                             fallback=ans if fitted is None else fitted.prior_values(lab, rewards),
-                            prior_weight=eta, x0=ans,
+                            prior_weight=eta, x0=None if fitted is None else ans,
                         )[miss]
                     )  # fmt: skip
                 return resolved[m, k]
