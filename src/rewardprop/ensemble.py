@@ -218,8 +218,8 @@ STOP = "/stop"
 #: a TRAIN member named ``train/prior`` solves with the inductive prior (``prior_weight``,
 #: ``PRIOR_UNCHOSEN`` unless ``member_params`` set it: the fold fits hold no labels out to
 #: choose one by); the stack's extra solves on its fold graphs (the sub-fold refinement, the
-#: re-solve with every given reward) use each fold fit's own weight and prior, predicted
-#: from the labels that fit was given
+#: re-solve with every given reward) use each fold fit's weight, and a prior that its edge
+#: model predicts from that solve's own labels (``RewardPropagator.prior_values``)
 PRIOR = "/prior"
 #: the flags a TRAIN member's name may carry, in any order
 TRAIN_FLAGS = (STOP, PRIOR)

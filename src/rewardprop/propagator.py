@@ -636,13 +636,10 @@ class RewardPropagator(Estimator):
         self._check_fitted()
         lab = np.asarray(labelled, dtype=bool)
         r = np.asarray(rewards, dtype=np.float64)
-        lab_idx = np.flatnonzero(lab)
+        # the fit's own inductive prediction from a solve's labels (its fallback)
+        pred = self._fallback(self.edge_model_, self.features_, r)(lab, ~lab)
         out = r.copy()
-        X = self.features_
-        pred = self.edge_model_.predict(
-            X[~lab], X[lab_idx], r[lab_idx], k=min(self.k, lab_idx.size)
-        )
-        out[~lab] = np.clip(pred, r[lab_idx].min(), r[lab_idx].max())
+        out[~lab] = np.clip(pred, r[lab].min(), r[lab].max())
         return out
 
     def predict(
