@@ -46,6 +46,8 @@ VARIANTS: dict[str, dict[str, Any]] = {
     "k5_refit": {"n_folds": 5, "final": "refit"},
     # the networks' fold fits as means over three seeds, as their refits are
     "fold_seeds3": {"fold_seeds": 3},
+    # the same on the default since session 16 (TRAIN with the prior as its TRAIN member)
+    "prior_fold_seeds3": {"fold_seeds": 3},
     # the MLP and Phi_GCN also without the next state (the stack's members use it when the
     # dataset has it; at 1 % labels the baselines without it won on 4 of 15 tasks)
     "both_refit": {
