@@ -84,6 +84,47 @@ def test_factor_specs_build_the_paper_methods(tmp_path: Path) -> None:
     assert parse_factor_spec("columns@state[0],action[1]", 3, 2).names == ["state[0]", "action[1]"]
 
 
+def test_a_task_without_a_preset_splits_per_column() -> None:
+    # the paper's factorisations over the task's preset blocks where it has one (walker), and
+    # over the columns where it has none (quadruped: no preset), instead of an error
+    walker = parse_factor_spec("method1", 24, 6, preset_hint="dmc/walker-walk")
+    assert walker.names[0] == "orientations"
+    quadruped = parse_factor_spec("method1", 78, 12, preset_hint="dmc/quadruped-run")
+    assert quadruped.names == FactorSpec.method(1, 78, 12).names
+    assert parse_factor_spec("method4", 78, 12, preset_hint="dmc/quadruped-run").names == [
+        "state",
+        "action",
+    ]
+    # asked for by name, an unknown preset is still an error that names the choices
+    with pytest.raises(InputError, match="unknown preset"):
+        parse_factor_spec("preset", 78, 12, preset_hint="dmc/quadruped-run")
+
+
+def test_gaussian_lp_fits_a_dataset_of_a_task_without_a_preset() -> None:
+    from dataclasses import replace
+
+    from rewardprop.baselines import make_method
+
+    t, _ = smooth_dataset(n=120, obs_dim=4, seed=3)
+    tagged = replace(t, metadata={"task": "dmc/quadruped-run"})
+    model = make_method("gaussian_lp", k=8).fit(tagged)
+    assert np.isfinite(model.transduction_).all()
+
+
+def test_input_errors_survive_a_process_boundary() -> None:
+    import pickle
+
+    err = InputError("factors", "unknown preset 'x'", "use one of ['metaworld']")
+    back = pickle.loads(pickle.dumps(err))
+    assert isinstance(back, InputError)
+    assert (back.field, back.problem, back.fix, str(back)) == (
+        err.field,
+        err.problem,
+        err.fix,
+        str(err),
+    )
+
+
 def test_next_observation_factors_are_used() -> None:
     t, _ = smooth_dataset(n=200, seed=2)
     m = RewardPropagator(k=8, next_observations=True).fit(t)

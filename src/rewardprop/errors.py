@@ -12,6 +12,11 @@ class InputError(ValueError):
         self.fix = fix
         super().__init__(f"{field}: {problem}. Fix: {fix}")
 
+    def __reduce__(self) -> tuple[type[InputError], tuple[str, str, str]]:
+        # the default pickles ``args`` (the one message) into a three-argument constructor,
+        # so an error raised in a worker process could not reach its parent
+        return (type(self), (self.field, self.problem, self.fix))
+
 
 class DegenerateInputWarning(UserWarning):
     """Valid input for which the result is trivial or partly undetermined."""

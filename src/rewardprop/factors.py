@@ -360,6 +360,16 @@ def preset_blocks(
     raise InputError("factors", f"unknown preset {name!r}", f"use one of {known}")
 
 
+def has_preset(name: str) -> bool:
+    """Whether :func:`preset_blocks` knows ``name`` (``pixels`` needs the observation width,
+    so it counts)."""
+    if name == "pixels" or name in {"metaworld", "mw"} or name.startswith("metaworld/"):
+        return True
+    return name.startswith("dmc/") and (
+        name.removeprefix("dmc/").split("-")[0] in DMC_OBSERVATION_FIELDS
+    )
+
+
 def parse_factor_spec(
     spec: str | FactorSpec | None,
     obs_dim: int,
@@ -396,9 +406,13 @@ def parse_factor_spec(
                     "factors", f"unknown factorisation {meth!r}", f"use one of {METHODS}"
                 )
         if base in METHODS:
+            # the dataset's own preset when it has one; a task without one (a dm_control
+            # domain beyond the five with presets, say) splits per column, as without a task
             method, base = (
                 int(base[-1]),
-                "preset" if (observation_fields or preset_hint) else "columns",
+                "preset"
+                if observation_fields or (preset_hint and has_preset(preset_hint))
+                else "columns",
             )
         if base == "columns":
             out = FactorSpec.method(method, obs_dim, act_dim)
