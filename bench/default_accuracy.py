@@ -58,6 +58,9 @@ VARIANTS: dict[str, dict[str, Any]] = {
     "prior": {"members": ("train/prior", "mlp", "phi_gcn")},
     # the default's members (TRAIN with the prior) and both networks also without the next state
     "both": {"members": ("train/prior", "mlp", "phi_gcn", "mlp-next", "phi_gcn-next")},
+    # the default's members and Phi_GCN over TRAIN's learned graph (the fold's TRAIN graph
+    # joined to the trajectory edges in its propagation) as a fourth
+    "gcn_graph": {"members": ("train/prior", "mlp", "phi_gcn", "phi_gcn/graph")},
     # the default itself, keeping every candidate's answer and fold predictions in
     # ``data/candidates/`` (``default_selection.py`` replays choice rules on them)
     "candidates": {"keep_candidates": True},

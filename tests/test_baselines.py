@@ -114,9 +114,13 @@ def test_held_out_predictions_match_the_estimate(name: str) -> None:
     assert mse == pytest.approx(raw, rel=1e-12)
 
 
-def test_phi_gcn_potential_matches_a_dense_textbook_gcn() -> None:
+@pytest.mark.parametrize("with_graph", [False, True])
+def test_phi_gcn_potential_matches_a_dense_textbook_gcn(with_graph: bool) -> None:
     """The fit propagates the inputs once and the output by a scatter-add; a dense A applied
-    forwards each epoch must train to the same potential (float32 rounding apart)."""
+    forwards each epoch must train to the same potential (float32 rounding apart). With a
+    graph, A is the normalisation of the trajectory edges, the self-loops and the graph's
+    edges scaled to the trajectory edges' total weight."""
+    import scipy.sparse
     import torch
 
     from rewardprop.baselines.semi import gcn_potential
@@ -128,14 +132,24 @@ def test_phi_gcn_potential_matches_a_dense_textbook_gcn() -> None:
     lab = np.zeros(n, dtype=bool)
     lab[::4] = True
     y = rng.normal(size=int(lab.sum()))
-    got = gcn_potential(X, ids, lab, y, hidden=8, lam=0.5, epochs=25, lr=1e-2, seed=3)
-
-    A = np.eye(n)
+    S = np.eye(n)
     same = np.flatnonzero(ids[1:] == ids[:-1])
-    A[same, same + 1] = A[same + 1, same] = 1.0
+    S[same, same + 1] = S[same + 1, same] = 1.0
+    A = S.copy()
+    graph = None
+    if with_graph:
+        # an asymmetric weighted graph with a diagonal: the fit symmetrises it and drops it
+        W = rng.random((n, n)) * (rng.random((n, n)) < 0.1) * 7.0
+        graph = scipy.sparse.csr_matrix(W)
+        Wd = 0.5 * (W + W.T)
+        np.fill_diagonal(Wd, 0.0)
+        A = S + Wd * (2 * same.size / Wd.sum())
+    got = gcn_potential(X, ids, lab, y, hidden=8, lam=0.5, epochs=25, lr=1e-2, seed=3, graph=graph)
+
     deg = A.sum(1)
     A_t = torch.as_tensor(A / np.sqrt(np.outer(deg, deg)), dtype=torch.float32)
-    L = torch.as_tensor(np.diag(deg - 1) - (A - np.eye(n)), dtype=torch.float32)
+    # the smoothness term is on the trajectory graph alone
+    L = torch.as_tensor(np.diag(S.sum(1) - 1) - (S - np.eye(n)), dtype=torch.float32)
     torch.manual_seed(3)
     w1, w2 = torch.nn.Linear(d, 8), torch.nn.Linear(8, 1)
     opt = torch.optim.Adam([*w1.parameters(), *w2.parameters()], lr=1e-2)
@@ -150,3 +164,12 @@ def test_phi_gcn_potential_matches_a_dense_textbook_gcn() -> None:
     with torch.no_grad():
         want = (A_t @ w2(torch.relu(A_t @ w1(Xt)))).squeeze(-1).numpy()
     np.testing.assert_allclose(got, want, atol=2e-5)
+
+
+def test_phi_gcn_refuses_a_graph_over_other_transitions() -> None:
+    import scipy.sparse
+
+    t, _ = smooth_dataset(n=50, seed=1)
+    with pytest.raises(InputError) as info:
+        make_method("phi_gcn", graph=scipy.sparse.eye(40, format="csr"), epochs=2).fit(t)
+    assert info.value.field == "graph"

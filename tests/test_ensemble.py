@@ -488,6 +488,63 @@ def test_a_train_member_with_the_prior(monkeypatch: pytest.MonkeyPatch) -> None:
     assert info.value.field == "members"
 
 
+def test_a_phi_gcn_member_over_trains_graph(monkeypatch: pytest.MonkeyPatch) -> None:
+    """``phi_gcn/graph``: each fold fit propagates over that fold's TRAIN graph (learned
+    without the fold), refit seed j over fold j's graph, none of its out-of-fold predictions
+    depends on its own reward, and it needs a TRAIN member."""
+    from rewardprop.baselines import PhiGCN
+    from rewardprop.propagator import RewardPropagator
+
+    train_graphs: dict[frozenset[int], Any] = {}
+    gcn_fits: list[tuple[frozenset[int], int, Any]] = []
+    real_train, real_gcn = RewardPropagator.fit, PhiGCN.fit
+
+    def spy_train(self: Any, t: Any, *args: Any, **kwargs: Any) -> Any:
+        out = real_train(self, t, *args, **kwargs)
+        train_graphs[frozenset(np.flatnonzero(t.labelled_mask).tolist())] = self.graph_
+        return out
+
+    def spy_gcn(self: Any, t: Any, *args: Any, **kwargs: Any) -> Any:
+        seen = frozenset(np.flatnonzero(t.labelled_mask).tolist())
+        gcn_fits.append((seen, int(self.random_state), self.graph))
+        return real_gcn(self, t, *args, **kwargs)
+
+    monkeypatch.setattr(RewardPropagator, "fit", spy_train)
+    monkeypatch.setattr(PhiGCN, "fit", spy_gcn)
+    t, _ = smooth_dataset(n=200, label_ratio=0.3, seed=5)
+    members = ("train", "mlp", "phi_gcn/graph")
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        est = fast(members=members, random_state=3).fit(t)
+    lab_idx = np.flatnonzero(t.labelled_mask)
+    every = frozenset(lab_idx.tolist())
+    fold_views = [every - frozenset(f.tolist()) for f in est.folds_]
+    folds_fitted = [(s, g) for s, seed, g in gcn_fits if s != every]
+    assert len(folds_fitted) == 3
+    for seen, graph in folds_fitted:
+        assert graph is not None and graph is train_graphs[seen]
+    refits = sorted((seed, g) for s, seed, g in gcn_fits if s == every)
+    assert [seed for seed, _ in refits] == [3, 4, 5]
+    for j, (_, graph) in enumerate(refits):
+        assert graph is train_graphs[fold_views[j]]
+    np.testing.assert_array_equal(est.transduction_[lab_idx], np.asarray(t.rewards)[lab_idx])
+    assert "phi_gcn/graph" in est.cv_mse_
+    # moving one given reward leaves every member's out-of-fold prediction of it bit for bit
+    rewards = np.array(t.rewards)
+    rewards[lab_idx[5]] += 0.5
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        moved = fast(members=members, random_state=3).fit(
+            t.with_rewards(rewards, labelled=t.labelled_mask)
+        )
+    np.testing.assert_array_equal(moved.oof_[:, 5], est.oof_[:, 5])
+    assert not np.array_equal(moved.oof_[2], est.oof_[2])
+    for bad in (("mlp", "phi_gcn/graph"), ("train", "mlp/graph")):
+        with pytest.raises(InputError) as info:
+            StackedRewards(members=bad).fit(t)
+        assert info.value.field == "members"
+
+
 def test_the_networks_refit_is_a_mean_over_seeds(monkeypatch: pytest.MonkeyPatch) -> None:
     t, _ = smooth_dataset(n=200, label_ratio=0.3, seed=14)
     made: list[tuple[str, int]] = []

@@ -223,6 +223,12 @@ STOP = "/stop"
 PRIOR = "/prior"
 #: the flags a TRAIN member's name may carry, in any order
 TRAIN_FLAGS = (STOP, PRIOR)
+#: a Phi_GCN member named ``phi_gcn/graph`` propagates over the first TRAIN member's learned
+#: graph as well as the trajectory edges (``PhiGCN(graph=...)``): each fold fit over that
+#: fold's TRAIN graph (learned without the fold), refit seed j over fold j's graph
+GRAPH = "/graph"
+#: every flag a member name may carry
+FLAGS = (*TRAIN_FLAGS, GRAPH)
 
 
 def split_member(name: str) -> tuple[str, bool | None]:
@@ -233,8 +239,8 @@ def split_member(name: str) -> tuple[str, bool | None]:
         if name.endswith(suffix):
             name, flag = name[: -len(suffix)], value
             break
-    while any(name.endswith(f) for f in TRAIN_FLAGS):
-        name = next(name[: -len(f)] for f in TRAIN_FLAGS if name.endswith(f))
+    while any(name.endswith(f) for f in FLAGS):
+        name = next(name[: -len(f)] for f in FLAGS if name.endswith(f))
     return name, flag
 
 
@@ -246,6 +252,11 @@ def stops_early(name: str) -> bool:
 def has_prior(name: str) -> bool:
     """Whether a member name asks for TRAIN with the inductive prior (``train/prior``)."""
     return split_member(name)[0] == "train" and PRIOR in name
+
+
+def on_train_graph(name: str) -> bool:
+    """Whether a member name asks for Phi_GCN over TRAIN's learned graph (``phi_gcn/graph``)."""
+    return split_member(name)[0] == "phi_gcn" and GRAPH in name
 
 
 def _check_members(value: Any) -> None:
@@ -260,6 +271,10 @@ def _check_members(value: Any) -> None:
         for f in TRAIN_FLAGS:
             if f in name and split_member(name)[0] != "train":
                 raise ValueError(f"member {name!r}: only train takes {f}")
+        if GRAPH in name and split_member(name)[0] != "phi_gcn":
+            raise ValueError(f"member {name!r}: only phi_gcn takes {GRAPH}")
+        if GRAPH in name and not any(split_member(m)[0] == "train" for m in value):
+            raise ValueError(f"member {name!r} needs a train member, whose graph it uses")
     if len(set(value)) != len(value):
         raise ValueError("members repeat")
 
@@ -440,10 +455,17 @@ class StackedRewards(Estimator):
         with limited_threads():
             return self._fit(t)
 
-    def _member(self, name: str, seed: int, validation_fraction: float | None) -> Any:
+    def _member(
+        self,
+        name: str,
+        seed: int,
+        validation_fraction: float | None,
+        extra: dict[str, Any] | None = None,
+    ) -> Any:
         """A member estimator; ``validation_fraction`` None: a fold fit or refit, which makes
         no estimate of its own (``train/stop`` still holds out TRAIN's default share of the
-        labels to stop its fit early, but solves no estimate folds)."""
+        labels to stop its fit early, but solves no estimate folds). ``extra``: parameters
+        the stack itself sets for this fit (the graph of a ``phi_gcn/graph`` fit)."""
         base, flag = split_member(name)
         if validation_fraction is not None:
             own: dict[str, Any] = {"validation_fraction": validation_fraction}
@@ -457,6 +479,7 @@ class StackedRewards(Estimator):
             "next_observations": self.next_observations_ if flag is None else flag,
             **own,
             **self._asked(name),
+            **(extra or {}),
         }
         return make_method(base, random_state=seed, **params)
 
@@ -470,7 +493,7 @@ class StackedRewards(Estimator):
         """The members, less those that repeat an earlier one once ``next_observations`` is
         settled (``mlp-next`` beside ``mlp`` on a dataset without next states)."""
         out: list[str] = []
-        seen: set[tuple[str, bool, bool, bool]] = set()
+        seen: set[tuple[str, bool, bool, bool, bool]] = set()
         for name in self.members:
             base, flag = split_member(name)
             config = (
@@ -478,6 +501,7 @@ class StackedRewards(Estimator):
                 self.next_observations_ if flag is None else flag,
                 stops_early(name),
                 has_prior(name),
+                on_train_graph(name),
             )
             if config not in seen:
                 seen.add(config)
@@ -570,26 +594,41 @@ class StackedRewards(Estimator):
             keep = lab.copy()
             keep[fold] = False
             views.append(t.with_rewards(np.where(keep, rewards, np.nan), labelled=keep))
+        # ``phi_gcn/graph`` members wait for TRAIN's fold graphs: they are fitted after them
+        on_graph = [on_train_graph(name) for name in members]
+        first = [(k, m) for k in range(K) for m in range(M) if not on_graph[m]]
+        later = [(k, m) for k in range(K) for m in range(M) if on_graph[m]]
         with _FitPool(self) as pool:
             fold_fits = pool.submit(
-                [(name, views[k], seed) for k in range(K) for name in members], keep_warnings=True
+                [(members[m], views[k], seed) for k, m in first], keep_warnings=True
             )
             # the networks' fold fits as means over ``fold_seeds`` seeds, as their refits are
             # means over ``refit_seeds``: the OOF errors then weigh what the answer uses
-            extra_jobs: list[tuple[str, Transitions, int]] = []
+            extra_jobs: list[FitJob] = []
             extra_at: dict[tuple[int, int], list[int]] = {}
-            for k in range(K):
-                for m, name in enumerate(members):
-                    if split_member(name)[0] in NETWORKS:
+
+            def seed_means(pairs: list[tuple[int, int]], graphs: list[Any] | None) -> None:
+                for k, m in pairs:
+                    if split_member(members[m])[0] in NETWORKS:
                         for j in range(1, int(self.fold_seeds)):
                             extra_at.setdefault((k, m), []).append(len(extra_jobs))
-                            extra_jobs.append((name, views[k], seed + j))
-            extra_fits = pool.submit(extra_jobs, keep_warnings=False)
+                            extra_jobs.append(
+                                (members[m], views[k], seed + j)
+                                if graphs is None
+                                else (members[m], views[k], seed + j, {"graph": graphs[k]})
+                            )
+
+            seed_means(first, None)
+            extra_fits = [pool.submit(list(extra_jobs), keep_warnings=False)]
             # the refits do not depend on the folds: their lanes queue behind the fold fits'
             # and go on beside the extra solves and the combination, for every member but the
             # graph member's TRAIN, whether or not the answer uses them
             refit_todo = (
-                [(m, name) for m, name in enumerate(members) if name != graph_member]
+                [
+                    (m, name)
+                    for m, name in enumerate(members)
+                    if name != graph_member and not on_graph[m]
+                ]
                 if self.final != "bag"
                 else []
             )
@@ -597,21 +636,60 @@ class StackedRewards(Estimator):
                 int(self.refit_seeds) if split_member(name)[0] in NETWORKS else 1
                 for _, name in refit_todo
             ]
-            refit_fits = pool.submit(
-                [
-                    (name, t, seed + j)
-                    for (_, name), n in zip(refit_todo, n_seeds, strict=True)
-                    for j in range(n)
-                ],
-                keep_warnings=False,
-            )
-            fits = fold_fits()
-            extra = extra_fits()
+            refit_fits = [
+                pool.submit(
+                    [
+                        (name, t, seed + j)
+                        for (_, name), n in zip(refit_todo, n_seeds, strict=True)
+                        for j in range(n)
+                    ],
+                    keep_warnings=False,
+                )
+            ]
+            fits: list[Any] = [None] * (K * M)
+            for (k, m), fitted in zip(first, fold_fits(), strict=True):
+                fits[k * M + m] = fitted
             slow = _slow_graph(
                 [fits[k * M + m][0] for k in range(K) for m in range(M) if is_train[m]]
             )
             if slow:
                 self.diagnostics_["slow_graph"] = slow
+            graph_refit_todo: list[tuple[int, str]] = []
+            if later:
+                g_m = members.index(str(graph_member))
+                fold_graph = [
+                    None if slow else getattr(fits[k * M + g_m][0], "graph_", None)
+                    for k in range(K)
+                ]
+                if any(g is None for g in fold_graph):
+                    self.diagnostics_["phi_gcn_graph"] = (
+                        "no sparse TRAIN graph on some folds: those fits propagate over the "
+                        "trajectory edges alone"
+                    )
+                graph_fold_fits = pool.submit(
+                    [(members[m], views[k], seed, {"graph": fold_graph[k]}) for k, m in later],
+                    keep_warnings=True,
+                )
+                n_first_extra = len(extra_jobs)
+                seed_means(later, fold_graph)
+                extra_fits.append(pool.submit(extra_jobs[n_first_extra:], keep_warnings=False))
+                if self.final != "bag":
+                    graph_refit_todo = [(m, name) for m, name in enumerate(members) if on_graph[m]]
+                refit_todo += graph_refit_todo
+                n_seeds += [int(self.refit_seeds)] * len(graph_refit_todo)
+                refit_fits.append(
+                    pool.submit(
+                        [
+                            (name, t, seed + j, {"graph": fold_graph[j % K]})
+                            for _, name in graph_refit_todo
+                            for j in range(int(self.refit_seeds))
+                        ],
+                        keep_warnings=False,
+                    )
+                )
+                for (k, m), fitted in zip(later, graph_fold_fits(), strict=True):
+                    fits[k * M + m] = fitted
+            extra = [fitted for wait in extra_fits for fitted in wait()]
             self.diagnostics_["train_fold_solves"] = [
                 {
                     "member": members[m],
@@ -723,7 +801,8 @@ class StackedRewards(Estimator):
             if has_graph and (keep_all or self._uses(choice, members, combiner, str(graph_member))):
                 m_t = members.index(str(graph_member))
                 bag[m_t, miss] = np.mean([train_missing(m_t, k) for k in all_folds], axis=0)
-            for m, name, full, fit_s in _refit_means(refit_todo, n_seeds, refit_fits(), miss):
+            refitted = [fitted for wait in refit_fits for fitted in wait()]
+            for m, name, full, fit_s in _refit_means(refit_todo, n_seeds, refitted, miss):
                 if keep_all or self._uses(choice, members, combiner, name):
                     bag[m, miss] = full if self.final == "refit" else 0.5 * (bag[m, miss] + full)
                 seconds[f"refit {name}"] = fit_s
@@ -955,6 +1034,8 @@ def _slow_graph(train_fits: list[Any]) -> str:
 
 
 FitResult = tuple[Any, float, list[warnings.WarningMessage]]
+#: ``(member, data, seed)``, or with the parameters the stack sets for that fit
+FitJob = tuple[str, Transitions, int] | tuple[str, Transitions, int, dict[str, Any]]
 
 
 class _FitPool:
@@ -991,19 +1072,19 @@ class _FitPool:
 
     def submit(
         self,
-        jobs: Sequence[tuple[str, Transitions, int]],
+        jobs: Sequence[FitJob],
         keep_warnings: bool,
     ) -> Callable[[], list[FitResult]]:
-        """Queue ``(member, data, seed)`` jobs; the returned function waits for them and gives
-        ``(estimator, seconds, warnings)`` in job order. With one thread they run here and
-        now."""
+        """Queue ``(member, data, seed)`` or ``(member, data, seed, parameters)`` jobs; the
+        returned function waits for them and gives ``(estimator, seconds, warnings)`` in job
+        order. With one thread they run here and now."""
         results: list[Any] = [None] * len(jobs)
 
         def lane(indices: list[int]) -> None:
             for i in indices:
-                name, data, job_seed = jobs[i]
+                name, data, job_seed, *more = jobs[i]
                 self.collector.start()
-                est = self.stack._member(name, job_seed, None)
+                est = self.stack._member(name, job_seed, None, *more)
                 t0 = time.perf_counter()
                 est.fit(data)
                 fit_s = time.perf_counter() - t0
@@ -1011,7 +1092,7 @@ class _FitPool:
                 results[i] = (est, fit_s, got if keep_warnings else [])
 
         lanes: dict[tuple[str, int], list[int]] = {}
-        for i, (name, _, job_seed) in enumerate(jobs):
+        for i, (name, _, job_seed, *_more) in enumerate(jobs):
             lanes.setdefault((name, job_seed), []).append(i)
         if self._pool is None:
             for indices in lanes.values():

@@ -12,8 +12,15 @@ import scipy.sparse
 from rewardprop.baselines.base import F64, BaselineModel
 from rewardprop.baselines.nets import MLPConfig, train_mlp
 from rewardprop.data.transitions import Transitions
-from rewardprop.errors import DegenerateInputWarning
-from rewardprop.estimator import SEED, Constraint, Interval, Types, positive_int
+from rewardprop.errors import DegenerateInputWarning, InputError
+from rewardprop.estimator import (
+    NONE,
+    SEED,
+    Constraint,
+    Interval,
+    Types,
+    positive_int,
+)
 from rewardprop.metrics import location_scale
 from rewardprop.seeding import TORCH_RNG_LOCK, make_rng
 
@@ -136,6 +143,11 @@ class PhiGCN(BaselineModel):
     symmetric normalisation). The loss is the MSE on labelled nodes plus
     ``lam * Phi^T L Phi / Z`` with L the graph Laplacian; the output Phi is the inferred
     reward (the paper uses it as a shaping potential).
+
+    ``graph``: a sparse (Z, Z) weighted graph over the same transitions (the stack passes
+    TRAIN's learned reward-propagation graph, member ``phi_gcn/graph``) whose edges join the
+    trajectory edges in the GCN's propagation, scaled to the same total weight; the
+    smoothness term stays on the trajectory graph. None: the paper's GCN.
     """
 
     parameter_constraints: ClassVar[dict[str, list[Constraint]]] = {
@@ -145,6 +157,10 @@ class PhiGCN(BaselineModel):
         "epochs": positive_int(1),
         "lr": [Interval(numbers.Real, 0.0, None, closed="neither")],
         "random_state": SEED,
+        "graph": [
+            NONE,
+            Types((scipy.sparse.spmatrix, scipy.sparse.sparray), "a scipy sparse (Z, Z) matrix"),
+        ],
     }
 
     def __init__(
@@ -156,6 +172,7 @@ class PhiGCN(BaselineModel):
         random_state: int = 0,
         validation_fraction: float = 0.2,
         next_observations: bool = False,
+        graph: scipy.sparse.spmatrix | None = None,
     ) -> None:
         self.validation_fraction = validation_fraction
         self.next_observations = next_observations
@@ -164,8 +181,15 @@ class PhiGCN(BaselineModel):
         self.epochs = epochs
         self.lr = lr
         self.random_state = random_state
+        self.graph = graph
 
     def _fit_predict(self, X: F64, rewards: F64, lab: np.ndarray, t: Transitions) -> F64:
+        if self.graph is not None and self.graph.shape != (len(t), len(t)):
+            raise InputError(
+                "graph",
+                f"has shape {self.graph.shape}, the dataset {len(t)} transitions",
+                "give a (Z, Z) graph over the same transitions, or None",
+            )
         mu, sd = location_scale(rewards[lab])
         phi = gcn_potential(
             X,
@@ -177,6 +201,7 @@ class PhiGCN(BaselineModel):
             epochs=self.epochs,
             lr=self.lr,
             seed=self.random_state,
+            graph=self.graph,
         )
         out: F64 = phi[~lab] * sd + mu
         return out
@@ -193,11 +218,17 @@ def gcn_potential(
     epochs: int,
     lr: float,
     seed: int,
+    graph: scipy.sparse.spmatrix | None = None,
 ) -> F64:
     """Phi_GCN's output at every node after ``epochs`` of full-batch Adam: a two-layer GCN
     ``A (relu(A (X W1^T + b1)) w2 + b2)`` over the trajectory graph's normalised adjacency A
     (self-loops included), fitted to ``y`` at the labelled nodes plus ``lam`` times the
-    Laplacian smoothness of its output."""
+    Laplacian smoothness of its output (on the trajectory graph).
+
+    With ``graph`` (sparse, (n, n), non-negative) A is the symmetric normalisation of the
+    trajectory edges, the self-loops and the graph's edges (symmetrised, diagonal dropped),
+    the last scaled to the trajectory edges' total weight (the self-loops' where there are
+    none), so neither edge set drowns the other whatever the graph's weight scale."""
     import torch
 
     n = X.shape[0]
@@ -205,8 +236,11 @@ def gcn_potential(
     src = np.flatnonzero(ids[1:] == ids[:-1])
     i = np.r_[src, src + 1, np.arange(n)]
     j = np.r_[src + 1, src, np.arange(n)]
-    deg = np.bincount(i, minlength=n).astype(np.float64)
-    vals = 1.0 / np.sqrt(deg[i] * deg[j])
+    if graph is None:
+        deg = np.bincount(i, minlength=n).astype(np.float64)
+        vals = 1.0 / np.sqrt(deg[i] * deg[j])
+    else:
+        i, j, vals = _joined_adjacency(i, j, graph, target=float(2 * src.size or n))
     # Laplacian of the trajectory graph without self-loops: L = D - A
     e_i, e_j = np.r_[src, src + 1], np.r_[src + 1, src]
     y_t = torch.as_tensor(np.asarray(y, dtype=np.float32))
@@ -246,3 +280,24 @@ def gcn_potential(
     with torch.no_grad():
         phi_np: F64 = forward().numpy().astype(np.float64)
     return phi_np
+
+
+def _joined_adjacency(
+    i: np.ndarray, j: np.ndarray, graph: scipy.sparse.spmatrix, target: float
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The entries of D^-1/2 (S + W) D^-1/2, with S the 0/1 entries (i, j) (the trajectory
+    edges and self-loops) and W the graph symmetrised, off its diagonal, scaled to total
+    weight ``target``."""
+    n = graph.shape[0]
+    W = scipy.sparse.csr_matrix(graph, dtype=np.float64, copy=True)
+    W.setdiag(0.0)
+    W.eliminate_zeros()
+    W = 0.5 * (W + W.T)
+    total = float(W.sum())
+    if total > 0:
+        W = W * (target / total)
+    S = scipy.sparse.csr_matrix((np.ones(i.size), (i, j)), shape=(n, n))
+    joined = (S + W).tocoo()
+    deg = np.asarray(joined.sum(axis=1)).ravel()
+    vals = joined.data / np.sqrt(deg[joined.row] * deg[joined.col])
+    return joined.row.astype(np.int64), joined.col.astype(np.int64), vals
