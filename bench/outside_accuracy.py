@@ -98,6 +98,10 @@ def report(rows: list[dict[str, Any]], tasks: tuple[str, ...]) -> None:
         mse.setdefault((r["task"], r["method"], float(r["label_ratio"])), []).append(
             float(r["mse"])
         )
+    secs: dict[tuple[str, float], list[float]] = {}
+    for r in rows:
+        if r["method"] == DEFAULT:
+            secs.setdefault((r["task"], float(r["label_ratio"])), []).append(float(r["seconds"]))
     baselines = [*BASELINES, *NEXT_BASELINES]
     lines = [
         "# Reward accuracy outside the study's tasks",
@@ -109,7 +113,8 @@ def report(rows: list[dict[str, Any]], tasks: tuple[str, ...]) -> None:
         "other dm_control task with committed SAC checkpoints). "
         f"{TRANSITIONS:,} transitions per task, 3 label masks per ratio; MSE on the hidden "
         "rewards, mean over the masks. 'best other' is the lowest mean of the 13 other "
-        "methods (TRAIN, the six baselines, five of them with `next_observations`).",
+        "methods (TRAIN, the six baselines, five of them with `next_observations`). "
+        "Seconds: the default's fit, two runs side by side on the machine's two cores.",
         "",
         machines_line(rows),
         "",
@@ -145,6 +150,7 @@ def report(rows: list[dict[str, Any]], tasks: tuple[str, ...]) -> None:
                     "best other": f"{best_m} {others[best_m]:.4g}",
                     "default / best other": f"{d / others[best_m]:.3f}",
                     "default / best MLP": f"{d / mlp:.3f}",
+                    "default s (median)": f"{np.median(secs[(t, q)]):.0f}",
                 }
             )
         if not table:

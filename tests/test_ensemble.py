@@ -656,3 +656,31 @@ def test_beyond_the_prior_limit_train_alone_is_the_plain_solution(
     assert est.alone_.prior_weight == 0.0 and est.diagnostics_["alone_prior"] == 0.0
     plain = make_method("train", random_state=0, **FAST["train"]).fit(t)
     np.testing.assert_array_equal(est.transduction_, plain.transduction_)
+
+
+def test_costly_residual_solves_leave_the_graph_candidate_out(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    """Where the residuals' plain solves need LU factors beyond ``solve.QUICK_FILL`` (here any
+    fill: the fixture's graphs are small enough that every solve factorises), the stack with
+    graph residuals is left out and says why; every other candidate is scored as before, and
+    TRAIN's own re-solves (with its prior, not plain) still run."""
+    from rewardprop import solve
+
+    t, _ = smooth_dataset(n=200, label_ratio=0.3, seed=8)
+    members = ("train/prior", "mlp")
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        plain = fast(random_state=2, members=members).fit(t)
+        monkeypatch.setattr(solve, "QUICK_FILL", -1)
+        est = fast(random_state=2, members=members).fit(t)
+    assert STACK_GRAPH in plain.cv_mse_ and STACK_GRAPH not in est.cv_mse_
+    assert "costly" in est.diagnostics_["stack_graph"]
+    assert "slow_graph" not in est.diagnostics_
+    for cand, mse in est.cv_mse_.items():
+        assert mse == plain.cv_mse_[cand]
+    assert est.diagnostics_["solves"] > 0
+    lab = t.labelled_mask
+    np.testing.assert_array_equal(est.transduction_[lab], np.asarray(t.rewards)[lab])
+    given = np.asarray(t.rewards)[lab]
+    assert given.min() <= est.transduction_.min() and est.transduction_.max() <= given.max()

@@ -463,7 +463,7 @@ def test_the_fine_incomplete_factors_answer_where_the_coarse_ones_stall() -> Non
     np.testing.assert_allclose(first.values, direct.values, atol=1e-6)
     auto = harmonic_solve(W, lab, rewards, tol=1e-12, warn=False)
     assert auto.solver == "ilu_gmres"
-    assert solve_module._ILU_LEVEL[id(W)] == len(solve_module.ILU_DROP_TOLS) - 1
+    assert solve_module._ilu_level(W) == len(solve_module.ILU_DROP_TOLS) - 1
     again = harmonic_solve(W, lab, rewards, tol=1e-12, warn=False)
     assert again.n_iter < auto.n_iter
     np.testing.assert_allclose(again.values, auto.values, atol=1e-10)
@@ -498,12 +498,35 @@ def test_a_graph_remembers_the_solver_that_reached_the_tolerance() -> None:
     np.testing.assert_allclose(again.values, first.values, atol=1e-8)
     key = id(W)
     # and the level of the incomplete factors that answered (a path has no fill: the coarse)
-    assert solve._ILU_LEVEL[key] == 0
+    assert solve._ilu_level(W) == 0
+    # a solve with a prior has another condition number: it does not inherit the plain one
+    assert solve._solved_by(W, prior=True) is None
+    harmonic_solve(W, lab, rewards, fallback=np.zeros(lab.size), tol=1e-10, prior_weight=0.1)
+    assert solve._solved_by(W, prior=True) is not None
     del W
     import gc
 
     gc.collect()
-    assert key not in solve._SOLVED_BY and key not in solve._ILU_LEVEL
+    assert not any(k[0] == key for k in (*solve._SOLVED_BY, *solve._ILU_LEVEL))
+
+
+def test_a_plain_solve_that_needed_the_factorisation_leaves_the_prior_solves_iterative() -> None:
+    """A graph whose plain solve was answered by the sparse LU (here: forced) still solves with
+    an inductive prior by the quick GMRES first (the prior bounds the condition number), to the
+    same answer as the LU's."""
+    from rewardprop import solve
+
+    W, lab, rewards = _knn_walk()
+    prior = np.full(lab.size, float(rewards[lab].mean()))
+    solve._remember(W, "direct")
+    assert solve._solved_by(W) == "direct"
+    with_prior = harmonic_solve(W, lab, rewards, fallback=prior, prior_weight=0.1, warn=False)
+    assert with_prior.solver == "gmres"
+    direct = harmonic_solve(
+        W, lab, rewards, fallback=prior, prior_weight=0.1, solver="direct", warn=False
+    )
+    np.testing.assert_allclose(with_prior.values, direct.values, atol=1e-6)
+    assert solve._solved_by(W) == "direct" and solve._solved_by(W, prior=True) == "gmres"
 
 
 def test_the_linear_energy_shortcut_equals_the_factor_distances() -> None:
@@ -876,3 +899,27 @@ def test_needed_is_auto_where_the_graph_is_ill_conditioned_and_zero_elsewhere(
     lab = t.labelled_mask
     weak = ~lab & ~solve_module.reaching_nodes(plain.graph_, lab, min_weight=0.01)
     assert share == weak.sum() / (~lab).sum()
+
+
+def test_a_quick_only_solve_answers_as_auto_or_refuses(monkeypatch: pytest.MonkeyPatch) -> None:
+    """``quick_only`` gives ``auto``'s answer bit for bit where its quick attempts or a small
+    factorisation answer, and refuses (``CostlySolveError``) where the factors would hold more than
+    ``QUICK_FILL`` non-zeros or the graph needed the multigrid before."""
+    from rewardprop import solve
+
+    W, lab, rewards = _knn_walk()
+    auto = harmonic_solve(W.copy(), lab, rewards, warn=False)
+    quick = harmonic_solve(W.copy(), lab, rewards, warn=False, quick_only=True)
+    np.testing.assert_array_equal(quick.values, auto.values)
+    assert quick.solver == auto.solver
+    remembered = W.copy()
+    solve._remember(remembered, "amg_gmres")
+    with pytest.raises(solve.CostlySolveError, match="multigrid"):
+        harmonic_solve(remembered, lab, rewards, warn=False, quick_only=True)
+    factorised = W.copy()
+    solve._remember(factorised, "direct")
+    monkeypatch.setattr(solve, "QUICK_FILL", 10)
+    with pytest.raises(solve.CostlySolveError, match="non-zeros"):
+        harmonic_solve(factorised, lab, rewards, warn=False, quick_only=True)
+    # without quick_only the same graph is factorised and answered
+    assert harmonic_solve(factorised, lab, rewards, warn=False).solver == "direct"

@@ -78,6 +78,7 @@ from rewardprop.estimator import (
 from rewardprop.metrics import pearson
 from rewardprop.propagator import PRIOR_UNCHOSEN
 from rewardprop.seeding import make_rng
+from rewardprop.solve import QUICK_FILL
 from rewardprop.threads import limited_threads, usable_cores
 from rewardprop.validation import HeldOutPredictions
 
@@ -108,7 +109,7 @@ SLOW_FACTORISATION = 20_000
 #: time follows, and which does not depend on the machine's load): humanoid-run's fold graphs
 #: at 10k, 10 % labels, mask 0: 23.6M and 40.2M on two of the three folds (minutes per extra
 #: solve); hammer's, 1.6M in 0.1 s
-SLOW_FILL = 10_000_000
+SLOW_FILL = QUICK_FILL
 #: TRAIN's prior weight when the stack fits it alone (beyond ``max_transitions`` or with too few
 #: labels): chosen by its held-out folds where the plain solution is ill-conditioned, which
 #: bounds the solve's condition number (Meta-World hammer 1M: 597 s to 103 s, and 0.83x the
@@ -741,13 +742,17 @@ class StackedRewards(Estimator):
             combiner = _Combiner(rewards, lab, folds, oof, members, graphs)
             candidates = [*members, STACK]
             has_graph = graph_member is not None and all(g is not None for g in graphs)
+            all_folds = list(range(K))
+            # TRAIN's re-solves carry its prior and stay; the residuals' plain solves may not
+            costly = ""
             if self.graph_residuals and has_graph:
+                costly = combiner.residual_solves_cost(all_folds, self.validation_fraction > 0)
+            if self.graph_residuals and has_graph and not costly:
                 candidates.append(STACK_GRAPH)
             elif self.graph_residuals:
                 self.diagnostics_["stack_graph"] = "left out: " + (
-                    slow or "no TRAIN member with a sparse graph"
+                    slow or costly or "no TRAIN member with a sparse graph"
                 )
-            all_folds = list(range(K))
             self.cv_mse_ = {c: combiner.cv_mse(c, all_folds) for c in candidates}
             choice = combiner.choose(candidates, all_folds, self.selection)
             chosen = choice_name(choice)
@@ -1178,6 +1183,8 @@ class _Combiner:
         self.graphs = graphs
         self.n_solves = 0
         self.n_unreachable = 0  # solves that left nodes without a path to a known value
+        # while True, the plain (residual) solves may use only the quick solvers
+        self._quick_only = False
         self._cache: dict[tuple[str, tuple[int, ...], int], F64] = {}
         # the residuals of the stack fitted on some folds, propagated on a fold's graph
         self._fields: dict[tuple[tuple[int, ...], int], F64] = {}
@@ -1208,7 +1215,14 @@ class _Combiner:
         self.n_solves += 1
         # counted, reported once by the estimator
         res = harmonic_solve(
-            graph, known, values, fallback=fallback, warn=False, prior_weight=prior_weight, x0=x0
+            graph,
+            known,
+            values,
+            fallback=fallback,
+            warn=False,
+            prior_weight=prior_weight,
+            x0=x0,
+            quick_only=self._quick_only and prior_weight == 0,
         )
         self.n_unreachable += res.n_unreachable > 0
         out: F64 = res.values
@@ -1242,6 +1256,38 @@ class _Combiner:
     def fold_predictions(self) -> dict[tuple[str, tuple[int, ...], int], F64]:
         """Every ``predict_fold`` made so far, by (candidate, fitted folds, predicted fold)."""
         return dict(self._cache)
+
+    def residual_solves_cost(self, fold_ids: Sequence[int], nested: bool) -> str:
+        """Why the stack-with-residuals candidate is left out ("" when it is not).
+
+        Its cross-validated residual solves among ``fold_ids`` and, when ``nested``, among
+        each outer fold's inner folds (the fewest known values: the worst conditioned, so
+        made first) are made with ``quick_only`` solves, which answer as ``auto`` does or
+        refuse when the sparse LU fills beyond ``QUICK_FILL``. A learned graph with
+        near-closed sets of sharp weights makes the plain solve ill-conditioned (the prior
+        bounds TRAIN's own solves, not these): quadruped-run's 10k fold graphs needed LU
+        factors of 40M-48M non-zeros, 30-55 s per solve and some 24 of them, where the rest
+        of the stack takes about 20 s. A rule on the fill, not on seconds, so the answer does
+        not depend on the machine's load; where no solve refuses, the answer is the one
+        without the rule (to the solver's tolerance: the order of solves decides which
+        solver a graph remembers).
+        """
+        from rewardprop.solve import CostlySolveError
+
+        self._quick_only = True
+        try:
+            # the inner folds' first: where the solves are costly, they are the first to fail
+            for o in fold_ids if nested else ():
+                self.cv_errors(STACK_GRAPH, [i for i in fold_ids if i != o])
+            self.cv_errors(STACK_GRAPH, fold_ids)
+        except CostlySolveError as err:
+            for key in [k for k in self._cache if k[0] == STACK_GRAPH]:
+                del self._cache[key]
+            self._fields.clear()
+            return f"the residuals' plain solve on a fold graph is costly ({err})"
+        finally:
+            self._quick_only = False
+        return ""
 
     def cv_errors(self, cand: str, fold_ids: Sequence[int]) -> F64:
         """Cross-validated errors at the given rewards of the folds ``fold_ids`` (each fold

@@ -188,36 +188,45 @@ class SolveResult:
     factor_nnz: int = 0
 
 
-#: the solver that last reached the tolerance on each graph W (``auto`` only): the held-out
-#: folds and the stack's extra solves of one graph have the same conditioning, so they go
-#: straight to it instead of failing the quick attempts again (hammer 10k: 0.7 s to 0.2 s)
-_SOLVED_BY: dict[int, str] = {}
+#: the solver that last reached the tolerance on each graph W (``auto`` only), kept apart for
+#: the plain solve and the solve with an inductive prior: the held-out folds and the stack's
+#: extra solves of one graph have the same conditioning, so they go straight to it instead of
+#: failing the quick attempts again (hammer 10k: 0.7 s to 0.2 s). The two kinds do not share
+#: it: a prior bounds the condition number, so a graph whose plain solve needed the sparse LU
+#: solves with a prior by GMRES in tens of iterations (quadruped-run 10k fold graphs: 36 s
+#: for the LU of 27M-40M non-zeros that the remembered plain solve sent it to, 0.03 s by GMRES)
+_SOLVED_BY: dict[tuple[int, bool], str] = {}
 
 
 #: ... and, where that was ``ilu_gmres``, the level of ILU_DROP_TOLS that answered
-_ILU_LEVEL: dict[int, int] = {}
+_ILU_LEVEL: dict[tuple[int, bool], int] = {}
 
 
-def _solved_by(W: Any) -> str | None:
-    return _SOLVED_BY.get(id(W))
+def _solved_by(W: Any, prior: bool = False) -> str | None:
+    return _SOLVED_BY.get((id(W), prior))
+
+
+def _ilu_level(W: Any, prior: bool = False) -> int:
+    return _ILU_LEVEL.get((id(W), prior), 0)
 
 
 def _forget(key: int) -> None:
-    _SOLVED_BY.pop(key, None)
-    _ILU_LEVEL.pop(key, None)
+    for prior in (False, True):
+        _SOLVED_BY.pop((key, prior), None)
+        _ILU_LEVEL.pop((key, prior), None)
 
 
-def _remember(W: Any, name: str, ilu_level: int | None = None) -> None:
+def _remember(W: Any, name: str, ilu_level: int | None = None, prior: bool = False) -> None:
     # by id (sparse matrices are unhashable), forgotten when W is collected
     key = id(W)
-    if key not in _SOLVED_BY:
+    if (key, False) not in _SOLVED_BY and (key, True) not in _SOLVED_BY:
         try:
             weakref.finalize(W, _forget, key)
         except TypeError:  # no weak references: nothing remembered
             return
-    _SOLVED_BY[key] = name
+    _SOLVED_BY[(key, prior)] = name
     if ilu_level is not None:
-        _ILU_LEVEL[key] = ilu_level
+        _ILU_LEVEL[(key, prior)] = ilu_level
 
 
 def reaching_nodes(W: sp.csr_matrix, targets: BoolArray, min_weight: float = EDGE_EPS) -> BoolArray:
@@ -441,6 +450,10 @@ def trap_preconditioner(A: FreeSystem) -> spla.LinearOperator | None:
     return spla.LinearOperator((m, m), matvec=apply, dtype=np.float64)
 
 
+#: a ``quick_only`` solve whose LU factors hold more than this many non-zeros is too costly
+#: to repeat (the stack's ``SLOW_FILL``): quadruped-run's 10k fold graphs 40M-48M (30-55 s per
+#: solve), the largest on the study's 15 tasks 6.6M (Meta-World hammer at 1 % labels, 3.2 s)
+QUICK_FILL = 10_000_000
 #: the first attempts of "auto", each with a short iteration budget, and the solver each is
 QUICK = {
     "quick_gmres": "gmres",
@@ -575,6 +588,7 @@ def harmonic_solve(
     device: str = "cpu",
     warn: bool = True,
     prior_weight: float = 0.0,
+    quick_only: bool = False,
 ) -> SolveResult:
     """Solve for the unlabelled nodes; return values for all nodes.
 
@@ -605,6 +619,13 @@ def harmonic_solve(
         ``ilu_gmres``, ``amg_gmres``, ``bicgstab``, ``fixed_point`` or ``torch_gmres``. Each
         solve's relative residual is checked; a solver that misses ``tol`` by more than 100x
         is replaced by the next one.
+    quick_only : with ``auto``, only its quick GMRES, the incomplete factors and the
+        factorisation, in that order; :class:`CostlySolveError` when none reaches ``tol`` or the
+        LU factors hold more than QUICK_FILL non-zeros. The multigrid is left out: its
+        set-up costs seconds, and a graph that remembers it sends later solves to its full
+        iterations (quadruped-run's 10k fold graphs: 14-25 s per solve). For optional extra
+        solves whose cost must stay bounded: a caller leaves them out on graphs whose plain
+        solve needs more (those graphs' LU: 40M-48M non-zeros, 30-55 s per solve)
     """
     if solver not in SOLVERS:
         raise InputError("solver", f"unknown solver {solver!r}", f"use one of {SOLVERS}")
@@ -652,7 +673,7 @@ def harmonic_solve(
         b *= A.keep
         b += prior_weight * prior
     order: list[str]
-    remembered = _solved_by(W)
+    remembered = _solved_by(W, prior_weight > 0)
     if solver != "auto":
         order = [solver]
     elif device.startswith("cuda"):
@@ -669,9 +690,14 @@ def harmonic_solve(
         order = ["quick_lgmres", "amg_gmres"]
     else:
         order = ["quick_gmres", "quick_lgmres", "amg_gmres"]
-    for fallback_solver in ("amg_gmres", "gmres", "direct", "bicgstab"):
-        if fallback_solver not in order:
-            order.append(fallback_solver)
+    if quick_only and solver == "auto":
+        order = [n for n in order if n in ("quick_gmres", "quick_ilu", "direct")]
+        if not order:
+            raise CostlySolveError(f"{m:,} unknowns that only the multigrid answered before")
+    else:
+        for fallback_solver in ("amg_gmres", "gmres", "direct", "bicgstab"):
+            if fallback_solver not in order:
+                order.append(fallback_solver)
     if x0 is None and prior is not None:
         x_start = prior.copy()
     elif x0 is None:
@@ -699,6 +725,11 @@ def harmonic_solve(
             else:
                 x = np.asarray(lu.solve(b), dtype=np.float64)
                 factor_nnz = int(lu.L.nnz + lu.U.nnz)
+                if quick_only and factor_nnz > QUICK_FILL:
+                    raise CostlySolveError(
+                        f"{m:,} unknowns needed the sparse LU, {factor_nnz:,} non-zeros in "
+                        f"its factors (more than {QUICK_FILL:,})"
+                    )
         elif name == "quick_gmres":
             x, it = _krylov("gmres", A, b, x_start, tol, QUICK_GMRES_ITER, M=traps())
         elif name in ("lgmres", "quick_lgmres"):
@@ -710,7 +741,7 @@ def harmonic_solve(
                 b,
                 tol,
                 QUICK_ILU_ITER if name == "quick_ilu" else maxiter,
-                _ILU_LEVEL.get(id(W), 0),
+                _ilu_level(W, prior_weight > 0),
             )
             if got is None:
                 continue
@@ -743,10 +774,12 @@ def harmonic_solve(
             ConvergenceWarning,
             stacklevel=2,
         )
+    if best is None and quick_only:
+        raise CostlySolveError(f"{m:,} unknowns: no quick solver reached {tol:.0e}")
     assert best is not None
     res, x, name, it = best
     if solver == "auto" and res <= 100 * tol:
-        _remember(W, name, ilu_level if name == "ilu_gmres" else None)
+        _remember(W, name, ilu_level if name == "ilu_gmres" else None, prior_weight > 0)
     if not np.isfinite(res) or res > 1e-3:
         raise RuntimeError(
             f"no solver reached a usable residual (best {res:.2e} with {name}); "
@@ -757,6 +790,10 @@ def harmonic_solve(
     return SolveResult(
         values, name, it, res, n_unreach, n_comp, violation, factor_nnz if name == "direct" else 0
     )
+
+
+class CostlySolveError(RuntimeError):
+    """A ``quick_only`` solve that the quick solvers could not answer."""
 
 
 @dataclass(frozen=True, eq=False)
