@@ -439,6 +439,11 @@ def _print_report(rep: dict[str, Any]) -> None:
     else:
         table.add_row("held-out accuracy", "not estimated (too few given rewards)")
     table.add_row("method", rep["method"] + (f" (chose {rep['chosen']})" if rep["chosen"] else ""))
+    # what the stack left out of its choice, and why (a cost rule on ill-conditioned graphs)
+    for key in ("stack_graph", "slow_graph", "phi_gcn_graph"):
+        note = rep["diagnostics"].get(key)
+        if isinstance(note, str) and note:
+            table.add_row(key.replace("_", " "), note)
     if rep["solver"] is not None:
         table.add_row(
             "solve",
