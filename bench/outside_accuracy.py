@@ -24,6 +24,7 @@ from typing import Any
 import numpy as np
 
 from common import code_version, machines_line, markdown_table, study_dataset
+from default_accuracy import key
 from reward_accuracy import (
     BASELINES,
     DEFAULT,
@@ -66,15 +67,6 @@ def outside_tasks() -> tuple[str, ...]:
 
     others = [t for t in METAWORLD_TASKS if t not in METAWORLD]
     return (*(f"metaworld/{t}" for t in others[::5]), "dmc/quadruped-run")
-
-
-def key(row: dict[str, Any]) -> tuple[str, str, str, int]:
-    return (
-        str(row["task"]),
-        str(row["method"]),
-        f"{float(row['label_ratio']):g}",
-        int(row["seed"]),
-    )
 
 
 def work(job: Job) -> dict[str, Any]:

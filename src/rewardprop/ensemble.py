@@ -78,7 +78,7 @@ from rewardprop.estimator import (
 from rewardprop.metrics import pearson
 from rewardprop.propagator import PRIOR_UNCHOSEN
 from rewardprop.seeding import make_rng
-from rewardprop.solve import QUICK_FILL
+from rewardprop.solve import QUICK_FILL, CostlySolveError
 from rewardprop.threads import limited_threads, usable_cores
 from rewardprop.validation import HeldOutPredictions
 
@@ -1272,8 +1272,6 @@ class _Combiner:
         without the rule (to the solver's tolerance: the order of solves decides which
         solver a graph remembers).
         """
-        from rewardprop.solve import CostlySolveError
-
         self._quick_only = True
         try:
             # the inner folds' first: where the solves are costly, they are the first to fail

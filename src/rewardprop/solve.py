@@ -644,7 +644,9 @@ def harmonic_solve(
             return np.clip(fallback(lab, nodes), lo, hi)
         return np.clip(np.asarray(fallback)[nodes], lo, hi)
 
-    reach = np.ones(n, dtype=bool) if prior_weight > 0 else reaching_nodes(W, lab)
+    # a prior bounds the condition number: such solves keep their own solver memory
+    with_prior = prior_weight > 0
+    reach = np.ones(n, dtype=bool) if with_prior else reaching_nodes(W, lab)
     unreachable = ~lab & ~reach
     n_unreach = int(unreachable.sum())
     n_comp = 0
@@ -668,12 +670,12 @@ def harmonic_solve(
     b = parallel_matvec(W, fixed)[A.rows]  # W_FL R_L (and the unreachable nodes' fallbacks)
     del fixed
     prior = None
-    if prior_weight > 0:
+    if with_prior:
         prior = fallback_of(free)
         b *= A.keep
         b += prior_weight * prior
     order: list[str]
-    remembered = _solved_by(W, prior_weight > 0)
+    remembered = _solved_by(W, with_prior)
     if solver != "auto":
         order = [solver]
     elif device.startswith("cuda"):
@@ -741,7 +743,7 @@ def harmonic_solve(
                 b,
                 tol,
                 QUICK_ILU_ITER if name == "quick_ilu" else maxiter,
-                _ilu_level(W, prior_weight > 0),
+                _ilu_level(W, with_prior),
             )
             if got is None:
                 continue
@@ -779,7 +781,7 @@ def harmonic_solve(
     assert best is not None
     res, x, name, it = best
     if solver == "auto" and res <= 100 * tol:
-        _remember(W, name, ilu_level if name == "ilu_gmres" else None, prior_weight > 0)
+        _remember(W, name, ilu_level if name == "ilu_gmres" else None, with_prior)
     if not np.isfinite(res) or res > 1e-3:
         raise RuntimeError(
             f"no solver reached a usable residual (best {res:.2e} with {name}); "
