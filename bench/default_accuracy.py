@@ -64,6 +64,8 @@ VARIANTS: dict[str, dict[str, Any]] = {
     # the default itself, keeping every candidate's answer and fold predictions in
     # ``data/candidates/`` (``default_selection.py`` replays choice rules on them)
     "candidates": {"keep_candidates": True},
+    # the same on the default since session 16 (the old rows' candidates are not kept)
+    "prior_candidates": {"keep_candidates": True},
 }
 
 
