@@ -66,6 +66,14 @@ VARIANTS: dict[str, dict[str, Any]] = {
     "candidates": {"keep_candidates": True},
     # the same on the default since session 16 (the old rows' candidates are not kept)
     "prior_candidates": {"keep_candidates": True},
+    # the networks' refits as means over five seeds instead of three (less initialisation and
+    # early-stopping noise in the answer where about 100 labels choose the epochs)
+    "prior_refit5": {"refit_seeds": 5},
+    # TRAIN's OOF predictions from its fold fits alone (2/3 of the labels, as the networks'
+    # are) instead of the sub-fold re-solves at nearly every label
+    "prior_subfolds1": {"train_subfolds": 1},
+    # five folds (fold fits on 4/5 of the labels) on the session-16 default
+    "prior_k5": {"n_folds": 5},
 }
 
 

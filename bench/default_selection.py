@@ -156,12 +156,47 @@ def blend_bagged(run: Run, pool: list[int]) -> Weights:
     return {c: float(x) for c, x in zip(run.candidates, w, strict=True) if x > 1e-6}
 
 
+def meta(run: Run, pool: list[int], rules: Sequence[str] = SELECTIONS) -> Weights:
+    """The package rule (argmin, one_se, mean_within_se, blend) with the lowest nested error
+    among the folds ``pool`` (each rule chosen among all but one of them, scored on that one),
+    applied to ``pool``: the rule itself chosen per dataset by held-out error."""
+    if len(pool) < 3:
+        return choose(_errors(run, pool), "blend")
+    errs = {name: _nested_sq(run, package_rule(name), pool) for name in rules}
+    best = min(rules, key=lambda name: errs[name])
+    return package_rule(best)(run, pool)
+
+
+def _nested_sq(run: Run, rule: Rule, pool: list[int]) -> float:
+    sq = []
+    for o in pool:
+        inner = [i for i in pool if i != o]
+        w = rule(run, inner)
+        y_in = np.concatenate([run.y(i) for i in inner])
+        p = sum(v * np.clip(run.pred(c, inner, o), y_in.min(), y_in.max()) for c, v in w.items())
+        sq.append((np.asarray(p) - run.y(o)) ** 2)
+    return float(np.mean(np.concatenate(sq)))
+
+
+def blend_half_within_se(run: Run, pool: list[int]) -> Weights:
+    """Half the blend, half the mean of the candidates within one standard error of the best
+    (the blend's weights shrunk towards the candidates the labels cannot tell apart)."""
+    out: Weights = defaultdict(float)
+    for rule in ("blend", "mean_within_se"):
+        for c, v in choose(_errors(run, pool), rule).items():
+            out[c] += 0.5 * v
+    return dict(out)
+
+
 RULES: dict[str, Rule] = {
     **{name: package_rule(name) for name in SELECTIONS},
     "stack_pair": stack_pair,
     "blend_bagged": blend_bagged,
     "mean_top2": mean_top2,
     "inverse_mse_within_se": inverse_mse,
+    "blend_half_within_se": blend_half_within_se,
+    "meta": meta,
+    "meta_argmin_blend": lambda run, pool: meta(run, pool, ("argmin", "blend")),
 }
 
 
