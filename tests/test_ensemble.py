@@ -316,11 +316,12 @@ def test_cli_end_to_end(tmp_path: Path, dataset: Path) -> None:
     assert scores["mse"] < scores["true_variance"]
 
 
+@pytest.mark.parametrize("subfolds", [1, 3])
 def test_no_out_of_fold_prediction_depends_on_its_own_reward(
-    data: tuple[Transitions, np.ndarray], fitted: StackedRewards
+    data: tuple[Transitions, np.ndarray], fitted: StackedRewards, subfolds: int
 ) -> None:
     """Change one given reward and refit: every member's out-of-fold prediction of it (TRAIN's
-    sub-fold solves included) stays the same to the last bit."""
+    sub-fold solves included, ``train_subfolds=3``) stays the same to the last bit."""
     t, _ = data
     lab_idx = np.flatnonzero(t.labelled_mask)
     pos = 7
@@ -328,11 +329,14 @@ def test_no_out_of_fold_prediction_depends_on_its_own_reward(
     rewards[lab_idx[pos]] += 0.5
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
-        moved = fast(random_state=1).fit(t.with_rewards(rewards, labelled=t.labelled_mask))
-    for a, b in zip(moved.folds_, fitted.folds_, strict=True):
+        base = fitted if subfolds == 1 else fast(random_state=1, train_subfolds=subfolds).fit(t)
+        moved = fast(random_state=1, train_subfolds=subfolds).fit(
+            t.with_rewards(rewards, labelled=t.labelled_mask)
+        )
+    for a, b in zip(moved.folds_, base.folds_, strict=True):
         np.testing.assert_array_equal(a, b)
-    np.testing.assert_array_equal(moved.oof_[:, pos], fitted.oof_[:, pos])
-    assert not np.array_equal(moved.oof_, fitted.oof_)  # the others did see it
+    np.testing.assert_array_equal(moved.oof_[:, pos], base.oof_[:, pos])
+    assert not np.array_equal(moved.oof_, base.oof_)  # the others did see it
 
 
 @pytest.mark.parametrize("limit", ["SLOW_FACTORISATION", "SLOW_FILL"])
@@ -466,7 +470,7 @@ def test_a_train_member_with_the_prior(monkeypatch: pytest.MonkeyPatch) -> None:
     members = ("train/prior", "mlp")
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
-        est = fast(members=members, random_state=3).fit(t)
+        est = fast(members=members, random_state=3, train_subfolds=3).fit(t)
     trains = [p for name, p in made if name == "train"]
     assert len(trains) == 3 and all(p["prior_weight"] == PRIOR_UNCHOSEN for p in trains)
     assert all(p["k"] == FAST["train"]["k"] for p in trains)  # the method's params reach it
@@ -480,7 +484,9 @@ def test_a_train_member_with_the_prior(monkeypatch: pytest.MonkeyPatch) -> None:
     rewards[lab_idx[5]] += 0.5
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
-        moved = fast(members=members, random_state=3).fit(t.with_rewards(rewards, labelled=lab))
+        moved = fast(members=members, random_state=3, train_subfolds=3).fit(
+            t.with_rewards(rewards, labelled=lab)
+        )
     np.testing.assert_array_equal(moved.oof_[:, 5], est.oof_[:, 5])
     assert not np.array_equal(moved.oof_[0], est.oof_[0])
     with pytest.raises(InputError) as info:

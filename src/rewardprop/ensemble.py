@@ -31,10 +31,11 @@ from the other folds alone (by the same cross-validation among them) and scored 
 whose predictions come from member fits that never saw fold o's rewards. ``validation_``
 pools those scores over every given reward.
 
-TRAIN's OOF predictions are refined cheaply: each fold's graph (learned without the fold) is
-solved ``train_subfolds`` times, each time with one part of the fold hidden and the rest of
-the given rewards known, so they see nearly the label density of the final solve; no
-prediction ever uses its own label.
+TRAIN's OOF predictions are its fold fits' own answers, each with the whole fold hidden, as
+every member's are (``train_subfolds=1``, since session 20): so the choice compares the
+members' errors at the same label density, (K-1)/K of the given rewards. ``train_subfolds > 1``
+refines them instead by solving each fold's graph that many times, each time with one part
+of the fold hidden and the rest known; no prediction ever uses its own label either way.
 
 Cost: K + 1 fits of every member used (K + ``refit_seeds`` of the networks), and about
 2K * train_subfolds + K^2 + 3K sparse solves; the fits run in threads, one lane per member
@@ -311,11 +312,18 @@ class StackedRewards(Estimator):
     graph_residuals : bool, default True
         Whether the ``stack_graph`` candidate (the stack plus its residuals propagated on
         TRAIN's graph) competes.
-    train_subfolds : int, default 3
-        TRAIN's out-of-fold predictions: each fold's graph (learned without the fold) is
-        solved this many times, each time with one part of the fold hidden and every other
-        given reward known, so its OOF predictions see nearly the label density of the
-        final solve (1 = the fold fit's own answer, with the whole fold hidden).
+    train_subfolds : int, default 1
+        TRAIN's out-of-fold predictions: 1 is the fold fit's own answer, with the whole fold
+        hidden, as every other member's; above 1 each fold's graph (learned without the
+        fold) is solved this many times, each time with one part of the fold hidden and
+        every other given reward known, so its OOF predictions see nearly the label density
+        of the final solve. That refinement was the default until session 19 (3), and it
+        biased the choice towards TRAIN where labels are few: its OOF errors came from
+        solves at nearly the final density, the networks' from (K-1)/K of the labels, and
+        at 1 % the answer's true MSE over its OOF MSE was 0.69 for TRAIN but 0.51 for the
+        MLP and 0.59 for Phi_GCN (geometric means over the study's 45 runs). With 1, at 1 %
+        labels (15 tasks x 3 masks) the default's MSE was 0.978x (geometric mean) of 3's
+        and its cost a little lower (``bench/results/default_accuracy.md``).
     final : {"bag", "refit", "mean"}, default "refit"
         The missing rewards of every member but the first TRAIN one (whose fold graphs are
         re-solved with every given reward): one more fit on every given reward, the mean of
@@ -421,7 +429,7 @@ class StackedRewards(Estimator):
         members: Sequence[str] = DEFAULT_MEMBERS,
         n_folds: int = 3,
         graph_residuals: bool = True,
-        train_subfolds: int = 3,
+        train_subfolds: int = 1,
         final: str = "refit",
         refit_seeds: int = 3,
         fold_seeds: int = 1,
