@@ -692,6 +692,40 @@ def test_costly_residual_solves_leave_the_graph_candidate_out(
     assert given.min() <= est.transduction_.min() and est.transduction_.max() <= given.max()
 
 
+def test_unsolvable_residual_solves_leave_the_graph_candidate_out(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    """A residual solve that no solver answers to a usable residual (``UnsolvableError``, met
+    on a sweep-into fold graph at 15 % labels, where it had crashed the whole fit) leaves the
+    stack with graph residuals out and says why; the fit goes on and keeps the contract."""
+    from rewardprop import solve
+
+    real = solve.harmonic_solve
+    plain_calls: list[int] = []
+
+    def unsolvable(*args: Any, **kwargs: Any) -> Any:
+        if kwargs.get("quick_only"):  # the residuals' plain solves, and only they
+            plain_calls.append(1)
+            raise solve.UnsolvableError("no solver reached a usable residual (best 4.50e+32)")
+        return real(*args, **kwargs)
+
+    t, _ = smooth_dataset(n=200, label_ratio=0.3, seed=8)
+    members = ("train/prior", "mlp")
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        plain = fast(random_state=2, members=members).fit(t)
+        monkeypatch.setattr(solve, "harmonic_solve", unsolvable)
+        est = fast(random_state=2, members=members).fit(t)
+    assert plain_calls and STACK_GRAPH in plain.cv_mse_ and STACK_GRAPH not in est.cv_mse_
+    assert "no usable answer" in est.diagnostics_["stack_graph"]
+    for cand, mse in est.cv_mse_.items():
+        assert mse == plain.cv_mse_[cand]
+    lab = t.labelled_mask
+    np.testing.assert_array_equal(est.transduction_[lab], np.asarray(t.rewards)[lab])
+    given = np.asarray(t.rewards)[lab]
+    assert given.min() <= est.transduction_.min() and est.transduction_.max() <= given.max()
+
+
 def test_cli_says_what_the_stack_left_out(
     tmp_path: Path, dataset: Path, monkeypatch: pytest.MonkeyPatch
 ) -> None:

@@ -79,7 +79,7 @@ from rewardprop.estimator import (
 from rewardprop.metrics import pearson
 from rewardprop.propagator import PRIOR_UNCHOSEN
 from rewardprop.seeding import make_rng
-from rewardprop.solve import QUICK_FILL, CostlySolveError
+from rewardprop.solve import QUICK_FILL, CostlySolveError, UnsolvableError
 from rewardprop.threads import limited_threads, usable_cores
 from rewardprop.validation import HeldOutPredictions
 
@@ -1278,7 +1278,9 @@ class _Combiner:
         of the stack takes about 20 s. A rule on the fill, not on seconds, so the answer does
         not depend on the machine's load; where no solve refuses, the answer is the one
         without the rule (to the solver's tolerance: the order of solves decides which
-        solver a graph remembers).
+        solver a graph remembers). A solve that no solver answers to a usable residual
+        (``UnsolvableError``: seen at 15 % labels on a sweep-into fold graph, where the best
+        answer had a relative residual of 4.5e32) leaves the candidate out the same way.
         """
         self._quick_only = True
         try:
@@ -1286,11 +1288,12 @@ class _Combiner:
             for o in fold_ids if nested else ():
                 self.cv_errors(STACK_GRAPH, [i for i in fold_ids if i != o])
             self.cv_errors(STACK_GRAPH, fold_ids)
-        except CostlySolveError as err:
+        except (CostlySolveError, UnsolvableError) as err:
             for key in [k for k in self._cache if k[0] == STACK_GRAPH]:
                 del self._cache[key]
             self._fields.clear()
-            return f"the residuals' plain solve on a fold graph is costly ({err})"
+            why = "is costly" if isinstance(err, CostlySolveError) else "has no usable answer"
+            return f"the residuals' plain solve on a fold graph {why} ({err})"
         finally:
             self._quick_only = False
         return ""

@@ -783,7 +783,7 @@ def harmonic_solve(
     if solver == "auto" and res <= 100 * tol:
         _remember(W, name, ilu_level if name == "ilu_gmres" else None, with_prior)
     if not np.isfinite(res) or res > 1e-3:
-        raise RuntimeError(
+        raise UnsolvableError(
             f"no solver reached a usable residual (best {res:.2e} with {name}); "
             "the graph may be badly conditioned: try a larger k or more labels"
         )
@@ -796,6 +796,11 @@ def harmonic_solve(
 
 class CostlySolveError(RuntimeError):
     """A ``quick_only`` solve that the quick solvers could not answer."""
+
+
+class UnsolvableError(RuntimeError):
+    """No solver reached a usable residual (1e-3): the graph is too badly conditioned for a
+    plain solve with these known values (a prior, ``prior_weight > 0``, bounds it)."""
 
 
 @dataclass(frozen=True, eq=False)
