@@ -47,7 +47,7 @@ VARIANTS: dict[str, dict[str, Any]] = {
     # the networks' fold fits as means over three seeds, as their refits are
     "fold_seeds3": {"fold_seeds": 3},
     # the same on the default since session 16 (TRAIN with the prior as its TRAIN member)
-    "prior_fold_seeds3": {"fold_seeds": 3},
+    "prior_fold_seeds3": {"fold_seeds": 3, "train_subfolds": 3},
     # the MLP and Phi_GCN also without the next state (the stack's members use it when the
     # dataset has it; at 1 % labels the baselines without it won on 4 of 15 tasks)
     "both_refit": {
@@ -55,7 +55,7 @@ VARIANTS: dict[str, dict[str, Any]] = {
         "members": ("train", "mlp", "phi_gcn", "mlp-next", "phi_gcn-next"),
     },
     # TRAIN with the inductive prior in place of the paper's TRAIN (the default since)
-    "prior": {"members": ("train/prior", "mlp", "phi_gcn")},
+    "prior": {"members": ("train/prior", "mlp", "phi_gcn"), "train_subfolds": 3},
     # the default's members (TRAIN with the prior) and both networks also without the next state
     "both": {"members": ("train/prior", "mlp", "phi_gcn", "mlp-next", "phi_gcn-next")},
     # the default's members and Phi_GCN over TRAIN's learned graph (the fold's TRAIN graph
@@ -64,16 +64,17 @@ VARIANTS: dict[str, dict[str, Any]] = {
     # the default itself, keeping every candidate's answer and fold predictions in
     # ``data/candidates/`` (``default_selection.py`` replays choice rules on them)
     "candidates": {"keep_candidates": True},
-    # the same on the default since session 16 (the old rows' candidates are not kept)
-    "prior_candidates": {"keep_candidates": True},
+    # the same on the default of sessions 16-19 (the old rows' candidates are not kept); the
+    # prior_* variants pin its train_subfolds=3, so their rows stay reproducible
+    "prior_candidates": {"keep_candidates": True, "train_subfolds": 3},
     # the networks' refits as means over five seeds instead of three (less initialisation and
     # early-stopping noise in the answer where about 100 labels choose the epochs)
-    "prior_refit5": {"refit_seeds": 5},
+    "prior_refit5": {"refit_seeds": 5, "train_subfolds": 3},
     # TRAIN's OOF predictions from its fold fits alone (2/3 of the labels, as the networks'
-    # are) instead of the sub-fold re-solves at nearly every label
+    # are) instead of the sub-fold re-solves at nearly every label: the default since session 20
     "prior_subfolds1": {"train_subfolds": 1},
     # five folds (fold fits on 4/5 of the labels) on the session-16 default
-    "prior_k5": {"n_folds": 5},
+    "prior_k5": {"n_folds": 5, "train_subfolds": 3},
 }
 
 
