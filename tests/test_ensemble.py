@@ -664,40 +664,16 @@ def test_beyond_the_prior_limit_train_alone_is_the_plain_solution(
     np.testing.assert_array_equal(est.transduction_, plain.transduction_)
 
 
-def test_costly_residual_solves_leave_the_graph_candidate_out(
-    monkeypatch: pytest.MonkeyPatch,
+@pytest.mark.parametrize("failure", ["costly", "unsolvable"])
+def test_failing_residual_solves_leave_the_graph_candidate_out(
+    monkeypatch: pytest.MonkeyPatch, failure: str
 ) -> None:
     """Where the residuals' plain solves need LU factors beyond ``solve.QUICK_FILL`` (here any
-    fill: the fixture's graphs are small enough that every solve factorises), the stack with
-    graph residuals is left out and says why; every other candidate is scored as before, and
-    TRAIN's own re-solves (with its prior, not plain) still run."""
-    from rewardprop import solve
-
-    t, _ = smooth_dataset(n=200, label_ratio=0.3, seed=8)
-    members = ("train/prior", "mlp")
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore")
-        plain = fast(random_state=2, members=members).fit(t)
-        monkeypatch.setattr(solve, "QUICK_FILL", -1)
-        est = fast(random_state=2, members=members).fit(t)
-    assert STACK_GRAPH in plain.cv_mse_ and STACK_GRAPH not in est.cv_mse_
-    assert "costly" in est.diagnostics_["stack_graph"]
-    assert "slow_graph" not in est.diagnostics_
-    for cand, mse in est.cv_mse_.items():
-        assert mse == plain.cv_mse_[cand]
-    assert est.diagnostics_["solves"] > 0
-    lab = t.labelled_mask
-    np.testing.assert_array_equal(est.transduction_[lab], np.asarray(t.rewards)[lab])
-    given = np.asarray(t.rewards)[lab]
-    assert given.min() <= est.transduction_.min() and est.transduction_.max() <= given.max()
-
-
-def test_unsolvable_residual_solves_leave_the_graph_candidate_out(
-    monkeypatch: pytest.MonkeyPatch,
-) -> None:
-    """A residual solve that no solver answers to a usable residual (``UnsolvableError``, met
-    on a sweep-into fold graph at 15 % labels, where it had crashed the whole fit) leaves the
-    stack with graph residuals out and says why; the fit goes on and keeps the contract."""
+    fill: the fixture's graphs are small enough that every solve factorises), or where no
+    solver answers them to a usable residual (``UnsolvableError``, met on a sweep-into fold
+    graph at 15 % labels, where it had crashed the whole fit), the stack with graph residuals
+    is left out and says why; every other candidate is scored as before, and TRAIN's own
+    re-solves (with its prior, not plain) still run."""
     from rewardprop import solve
 
     real = solve.harmonic_solve
@@ -714,12 +690,19 @@ def test_unsolvable_residual_solves_leave_the_graph_candidate_out(
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
         plain = fast(random_state=2, members=members).fit(t)
-        monkeypatch.setattr(solve, "harmonic_solve", unsolvable)
+        if failure == "costly":
+            monkeypatch.setattr(solve, "QUICK_FILL", -1)
+        else:
+            monkeypatch.setattr(solve, "harmonic_solve", unsolvable)
         est = fast(random_state=2, members=members).fit(t)
-    assert plain_calls and STACK_GRAPH in plain.cv_mse_ and STACK_GRAPH not in est.cv_mse_
-    assert "no usable answer" in est.diagnostics_["stack_graph"]
+    assert STACK_GRAPH in plain.cv_mse_ and STACK_GRAPH not in est.cv_mse_
+    reason = "costly" if failure == "costly" else "no usable answer"
+    assert reason in est.diagnostics_["stack_graph"]
+    assert failure == "costly" or plain_calls
+    assert "slow_graph" not in est.diagnostics_
     for cand, mse in est.cv_mse_.items():
         assert mse == plain.cv_mse_[cand]
+    assert est.diagnostics_["solves"] > 0
     lab = t.labelled_mask
     np.testing.assert_array_equal(est.transduction_[lab], np.asarray(t.rewards)[lab])
     given = np.asarray(t.rewards)[lab]
