@@ -60,7 +60,15 @@ VARIANTS: dict[str, dict[str, Any]] = {
     "both": {"members": ("train/prior", "mlp", "phi_gcn", "mlp-next", "phi_gcn-next")},
     # the default's members and Phi_GCN over TRAIN's learned graph (the fold's TRAIN graph
     # joined to the trajectory edges in its propagation) as a fourth
-    "gcn_graph": {"members": ("train/prior", "mlp", "phi_gcn", "phi_gcn/graph")},
+    "gcn_graph": {
+        "members": ("train/prior", "mlp", "phi_gcn", "phi_gcn/graph"),
+        "train_subfolds": 3,
+    },
+    # the same fourth member on the default since session 20 (train_subfolds=1)
+    "gcn_graph4": {"members": ("train/prior", "mlp", "phi_gcn", "phi_gcn/graph")},
+    # Phi_GCN over TRAIN's learned graph in place of the plain Phi_GCN: three members, so
+    # about the default's cost, with the neighbours TRAIN found beside the trajectory edges
+    "gcn_graph_swap": {"members": ("train/prior", "mlp", "phi_gcn/graph")},
     # the default itself, keeping every candidate's answer and fold predictions in
     # ``data/candidates/`` (``default_selection.py`` replays choice rules on them)
     "candidates": {"keep_candidates": True},

@@ -18,7 +18,7 @@ from rewardprop.baselines import METHODS, make_method
 from rewardprop.baselines.nets import MLPConfig
 from rewardprop.data.transitions import Transitions
 from rewardprop.ensemble import STACK, STACK_GRAPH, StackedRewards
-from rewardprop.errors import InputError
+from rewardprop.errors import DegenerateInputWarning, InputError
 
 #: small members so each fit takes about a second on the test fixtures
 FAST: dict[str, dict[str, Any]] = {
@@ -706,6 +706,46 @@ def test_failing_residual_solves_leave_the_graph_candidate_out(
     lab = t.labelled_mask
     np.testing.assert_array_equal(est.transduction_[lab], np.asarray(t.rewards)[lab])
     given = np.asarray(t.rewards)[lab]
+    assert given.min() <= est.transduction_.min() and est.transduction_.max() <= given.max()
+
+
+def test_answer_solves_that_fail_are_left_out_not_fatal(monkeypatch: pytest.MonkeyPatch) -> None:
+    """The solves made for the answer after the choice (TRAIN's re-solves of each fold graph
+    with every given reward, and the graph residuals' solves with every given reward) are
+    not made in the guarded quick mode. Where none of them reaches a usable residual the fit
+    still finishes: each TRAIN re-solve keeps its fold fit's own answer, the residual field
+    is dropped (so the graph candidate's answer is the stack's), and the fit warns and lists
+    every failed solve, instead of crashing as a failed residual solve used to."""
+    from rewardprop import solve
+
+    real = solve.harmonic_solve
+    t, _ = smooth_dataset(n=200, label_ratio=0.3, seed=8)
+    lab = t.labelled_mask
+    failed: list[float] = []
+
+    def unsolvable(graph: Any, known: Any, *args: Any, **kwargs: Any) -> Any:
+        if np.array_equal(known, lab):  # every given reward known: the answer's solves only
+            failed.append(float(kwargs.get("prior_weight", 0.0)))
+            raise solve.UnsolvableError("no solver reached a usable residual (best 4.50e+32)")
+        return real(graph, known, *args, **kwargs)
+
+    members = ("train/prior", "mlp")
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        plain = fast(random_state=2, members=members, keep_candidates=True).fit(t)
+    monkeypatch.setattr(solve, "harmonic_solve", unsolvable)
+    with pytest.warns(DegenerateInputWarning, match="reached no usable residual"):
+        est = fast(random_state=2, members=members, keep_candidates=True).fit(t)
+    K = est.diagnostics_["n_folds"]
+    assert len(failed) == 2 * K and len(est.diagnostics_["failed_solves"]) == 2 * K
+    assert any(w == 0.0 for w in failed)  # the residuals' plain solves were among them
+    # everything before the answer's solves is as without the failures
+    assert est.cv_mse_ == plain.cv_mse_ and est.choice_ == plain.choice_
+    missing = est.candidates_["missing"]
+    np.testing.assert_array_equal(missing[STACK_GRAPH], missing["stack"])
+    assert not np.array_equal(plain.candidates_["missing"][STACK_GRAPH], missing["stack"])
+    given = np.asarray(t.rewards)[lab]
+    np.testing.assert_array_equal(est.transduction_[lab], given)
     assert given.min() <= est.transduction_.min() and est.transduction_.max() <= given.max()
 
 

@@ -444,6 +444,10 @@ def _print_report(rep: dict[str, Any]) -> None:
         note = rep["diagnostics"].get(key)
         if isinstance(note, str) and note:
             table.add_row(key.replace("_", " "), note)
+    failed = rep["diagnostics"].get("failed_solves")
+    if isinstance(failed, list) and failed:
+        note = f"{len(failed)} left out of the answer: " + "; ".join(failed)
+        table.add_row("failed solves", note)
     if rep["solver"] is not None:
         table.add_row(
             "solve",

@@ -799,15 +799,18 @@ class StackedRewards(Estimator):
                 if (m, k) not in resolved:
                     g, ans = t_graphs[m][k], t_answers[m][k]
                     eta, fitted = t_priors[m][k]
-                    resolved[m, k] = (
-                        ans[miss]
-                        if g is None
-                        else combiner.solve(
-                            g, lab, rewards,
-                            fallback=ans if fitted is None else fitted.prior_values(lab, rewards),
-                            prior_weight=eta, x0=None if fitted is None else ans,
-                        )[miss]
-                    )  # fmt: skip
+                    resolved[m, k] = ans[miss]  # the fold fit's own, where no re-solve answers
+                    if g is not None:
+                        fill = ans if fitted is None else fitted.prior_values(lab, rewards)
+                        try:
+                            resolved[m, k] = combiner.solve(
+                                g, lab, rewards, fallback=fill, prior_weight=eta,
+                                x0=None if fitted is None else ans,
+                            )[miss]  # fmt: skip
+                        except UnsolvableError as err:
+                            combiner.failed_solves.append(
+                                f"{members[m]}'s re-solve on fold {k}'s graph: {err}"
+                            )
                 return resolved[m, k]
 
             keep_all = bool(self.keep_candidates)
@@ -848,6 +851,16 @@ class StackedRewards(Estimator):
             w, b = combiner.weights(list(all_folds))
             self.weights_ = {**dict(zip(members, map(float, w), strict=True)), "intercept": b}
         seconds["combine"] = time.perf_counter() - t0
+        if combiner.failed_solves:
+            self.diagnostics_["failed_solves"] = list(combiner.failed_solves)
+            warnings.warn(
+                f"{len(combiner.failed_solves)} of the stack's solves on TRAIN's graphs reached "
+                "no usable residual and were left out of the answer (each TRAIN re-solve kept "
+                "its fold fit's own answer; the graph residuals are the mean over the graphs "
+                "that answered, none where none did): " + "; ".join(combiner.failed_solves),
+                DegenerateInputWarning,
+                stacklevel=4,
+            )
         n_solves = combiner.n_solves + self._n_subfold_solves
         n_unreach = combiner.n_unreachable + self._n_solves_unreachable
         if n_unreach:
@@ -1191,6 +1204,8 @@ class _Combiner:
         self.graphs = graphs
         self.n_solves = 0
         self.n_unreachable = 0  # solves that left nodes without a path to a known value
+        # the answer's solves that no solver answered (``UnsolvableError``), each with why
+        self.failed_solves: list[str] = []
         # while True, the plain (residual) solves may use only the quick solvers
         self._quick_only = False
         self._cache: dict[tuple[str, tuple[int, ...], int], F64] = {}
@@ -1342,9 +1357,16 @@ class _Combiner:
             rows = self.rows(all_ids)
             resid = np.zeros(self.lab.size)
             resid[rows] = self.rewards[rows] - (w @ self.oof[:, rows] + b)
+            fields = []
+            for k, g in enumerate(self.graphs):
+                try:
+                    fields.append(self.solve(g, self.lab, resid)[miss])
+                except UnsolvableError as err:
+                    self.failed_solves.append(f"the residuals on fold {k}'s graph: {err}")
+            # the mean over the graphs that answered; the stack alone where none did
             prop = np.zeros(int(miss.sum()))
-            for g in self.graphs:
-                prop += self.solve(g, self.lab, resid)[miss] / len(self.graphs)
+            for field in fields:
+                prop += field / len(fields)
             out = out + prop
         return out
 
