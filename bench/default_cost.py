@@ -78,6 +78,13 @@ def key(row: Any) -> tuple[str, float, int, int, int, str, str, str]:
     )
 
 
+def stage_seconds(seconds: dict[str, float], stage: str) -> float:
+    """A stage's seconds, a member's variants included: ``fit train`` is also ``fit
+    train/prior``, the default's TRAIN member since session 16 (the rows of sessions 16-20
+    read 0.0 there: they looked up ``fit train`` alone)."""
+    return sum(v for k, v in seconds.items() if k == stage or k.startswith(stage + "/"))
+
+
 def run_one(
     task: str, ratio: float, seed: int, n_jobs: int, repeat: int, selection: str
 ) -> dict[str, Any]:
@@ -99,7 +106,7 @@ def run_one(
         "n_jobs": n_jobs,
         "repeat": repeat,
         "wall_s": round(wall, 2),
-        **{s.replace(" ", "_") + "_s": round(seconds.get(s, 0.0), 2) for s in STAGES},
+        **{s.replace(" ", "_") + "_s": round(stage_seconds(seconds, s), 2) for s in STAGES},
         "mse": run.mse,
         "chosen": run.model.chosen_,
         "peak_rss_gib": round(peak_rss_gib(), 2),

@@ -55,11 +55,12 @@ def test_fold_seeds_average_the_networks_fold_fits_only(
         one = fast(refit_seeds=1, random_state=0).fit(data[0])
         two = fast(refit_seeds=1, fold_seeds=2, random_state=0).fit(data[0])
     members = list(ensemble.DEFAULT_MEMBERS)
-    # one more fit per fold for each network member (mlp, phi_gcn), none for TRAIN
-    assert two.diagnostics_["fits"] == one.diagnostics_["fits"] + 3 * 2
+    # one more fit per fold for each network member (mlp, phi_gcn, phi_gcn/graph), none for
+    # TRAIN
+    assert two.diagnostics_["fits"] == one.diagnostics_["fits"] + 3 * 3
     t = members.index("train/prior")
     np.testing.assert_array_equal(two.oof_[t], one.oof_[t])
-    for name in ("mlp", "phi_gcn"):
+    for name in ("mlp", "phi_gcn", "phi_gcn/graph"):
         assert not np.allclose(two.oof_[members.index(name)], one.oof_[members.index(name)])
 
 
@@ -106,8 +107,9 @@ def test_choice_weights_and_estimate_are_reported(fitted: StackedRewards) -> Non
     assert v["n"] == int(fitted.labelled_.sum()) and v["folds"] == 3
     assert np.isfinite(v["mse"]) and v["mse"] > 0 and -1 <= v["pearson"] <= 1
     d = fitted.diagnostics_
-    assert d["fits"] == 9 and d["n_folds"] == 3 and "degraded" not in d
-    assert {"fit train/prior", "fit mlp", "fit phi_gcn", "combine", "total"} <= set(d["seconds"])
+    assert d["fits"] == 12 and d["n_folds"] == 3 and "degraded" not in d
+    stages = {"fit train/prior", "fit mlp", "fit phi_gcn", "fit phi_gcn/graph", "combine", "total"}
+    assert stages <= set(d["seconds"])
     json.dumps({k: v for k, v in d.items() if k != "outer_folds"})
 
 

@@ -1,4 +1,5 @@
-"""Stacked rewards: TRAIN, the MLP and Phi_GCN combined per dataset by out-of-fold error.
+"""Stacked rewards: TRAIN, the MLP and Phi_GCN (over the trajectory edges, and over TRAIN's
+learned graph as well) combined per dataset by out-of-fold error.
 
 No single method wins on every dataset (``bench/results/reward_accuracy.md``), but the given
 rewards are good at telling which one wins on a given dataset. :class:`StackedRewards` fits
@@ -91,7 +92,12 @@ IntArray = npt.NDArray[np.int64]
 #: TRAIN (session 16): over the study's 225 runs (15 tasks x 5 label ratios x 3 masks) 0.943x
 #: the MSE of the stack with the paper's TRAIN (geometric mean; 0.958x at 1 %, 0.874x at 5 %,
 #: 0.949x at 10 %; ``bench/results/reward_accuracy.md``, ``default_accuracy.md``)
-DEFAULT_MEMBERS = ("train/prior", "mlp", "phi_gcn")
+#: Phi_GCN over TRAIN's learned graph as a fourth member since session 21: at 1 % labels
+#: 0.972x the MSE of the three members (geometric mean over 45 runs on the AMD EPYC, lower by
+#: more than 1 % on 15, higher on 8; lowest of all methods on 13 of 15 tasks against 12;
+#: fish-swim 1.18x to 0.84x the best other method), at 10k and 10 % labels 23.0-28.6 s
+#: against 15.5-16.8 s (``default_accuracy.md``, ``default_cost.md``)
+DEFAULT_MEMBERS = ("train/prior", "mlp", "phi_gcn", "phi_gcn/graph")
 #: below this many given rewards the folds are too small to weigh members: the first member
 #: is fitted alone
 MIN_LABELS = 30

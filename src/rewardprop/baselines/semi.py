@@ -4,7 +4,8 @@ from __future__ import annotations
 
 import numbers
 import warnings
-from typing import ClassVar
+from collections.abc import Callable
+from typing import Any, ClassVar
 
 import numpy as np
 import scipy.sparse
@@ -251,10 +252,12 @@ def gcn_potential(
     A = scipy.sparse.csr_matrix((vals, (i, j)), shape=(n, n))
     AX = torch.as_tensor((A @ np.asarray(X, dtype=np.float64)).astype(np.float32))
     A1 = torch.as_tensor(np.asarray(A.sum(axis=1)).ravel().astype(np.float32))[:, None]
-    # the output layer's propagation on its one column: a gather and a scatter-add, which
-    # cost a third of torch's sparse product there
-    a_i, a_j = torch.as_tensor(i), torch.as_tensor(j)
-    a_v = torch.as_tensor(vals.astype(np.float32))
+    # the output layer's propagation on its one column: scipy's float32 CSR product, forwards
+    # and (with A^T) backwards. On a 10k graph of 1.3M entries (TRAIN's learned graph joined
+    # to the trajectory edges has about 650k) it took 2.4 ms per forward and backward where
+    # torch's gather and scatter-add took 17 ms and torch's CSR product 80 ms; scipy releases
+    # the GIL, so the stack's threads still run side by side
+    propagate = _SparseProduct.make(i, j, vals, n)
     with TORCH_RNG_LOCK:
         torch.manual_seed(seed)
         w1 = torch.nn.Linear(X.shape[1], hidden)
@@ -265,7 +268,7 @@ def gcn_potential(
     def forward() -> torch.Tensor:
         h = torch.relu(AX @ w1.weight.T + A1 * w1.bias)
         v = w2(h).squeeze(-1)
-        out: torch.Tensor = torch.zeros(n).index_add_(0, a_i, a_v * v[a_j])
+        out: torch.Tensor = propagate(v)
         return out
 
     for _ in range(epochs):
@@ -280,6 +283,43 @@ def gcn_potential(
     with torch.no_grad():
         phi_np: F64 = forward().numpy().astype(np.float64)
     return phi_np
+
+
+def _ordered_csr(rows: np.ndarray, cols: np.ndarray, vals: np.ndarray, n: int) -> Any:
+    """The float32 CSR matrix of the entries (rows, cols, vals), each row's entries kept in
+    their given order and not summed: its product adds up each row in the order a
+    scatter-add over the entries does, so the GCN's output is the same to the bit as with
+    the scatter-add it replaced (Adam's 300 steps amplify one rounding difference to 0.14 in
+    the output, on hammer)."""
+    order = np.argsort(rows, kind="stable")
+    indptr = np.r_[0, np.cumsum(np.bincount(rows, minlength=n))]
+    return scipy.sparse.csr_matrix(
+        (vals[order].astype(np.float32), cols[order], indptr), shape=(n, n)
+    )
+
+
+class _SparseProduct:
+    """``v -> A v`` for a fixed sparse A, given by its entries, and a 1-D float32 torch
+    tensor v, with its gradient ``g -> A^T g``: the GCN's output layer on the CPU."""
+
+    @staticmethod
+    def make(rows: np.ndarray, cols: np.ndarray, vals: np.ndarray, n: int) -> Callable[[Any], Any]:
+        import torch
+
+        A = _ordered_csr(rows, cols, vals, n)
+        At = _ordered_csr(cols, rows, vals, n)
+
+        class Product(torch.autograd.Function):
+            @staticmethod
+            def forward(ctx: Any, v: torch.Tensor) -> torch.Tensor:
+                return torch.from_numpy(np.asarray(A @ v.detach().numpy(), dtype=np.float32))
+
+            @staticmethod
+            def backward(ctx: Any, grad: torch.Tensor) -> torch.Tensor:
+                return torch.from_numpy(np.asarray(At @ grad.numpy(), dtype=np.float32))
+
+        apply: Callable[[Any], Any] = Product.apply
+        return apply
 
 
 def _joined_adjacency(
