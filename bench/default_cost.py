@@ -79,10 +79,20 @@ def key(row: Any) -> tuple[str, float, int, int, int, str, str, str]:
 
 
 def stage_seconds(seconds: dict[str, float], stage: str) -> float:
-    """A stage's seconds, a member's variants included: ``fit train`` is also ``fit
-    train/prior``, the default's TRAIN member since session 16 (the rows of sessions 16-20
-    read 0.0 there: they looked up ``fit train`` alone)."""
-    return sum(v for k, v in seconds.items() if k == stage or k.startswith(stage + "/"))
+    """A stage's seconds; ``fit train`` is also ``fit train/prior``, the default's TRAIN member
+    since session 16 (the rows of sessions 16-21 read 0.0 there: they looked up ``fit train``
+    alone). Other members' variants are stages of their own (``fit phi_gcn/graph`` is not
+    ``fit phi_gcn``)."""
+    from rewardprop.ensemble import split_member
+
+    def same(k: str) -> bool:
+        if k == stage:
+            return True
+        step, _, member = k.partition(" ")
+        s_step, _, s_member = stage.partition(" ")
+        return step == s_step and s_member == "train" and split_member(member)[0] == "train"
+
+    return sum(v for k, v in seconds.items() if same(k))
 
 
 def run_one(
@@ -129,7 +139,11 @@ def report(rows: list[dict[str, Any]], command: str) -> None:
         "",
         "Data: each task's study dataset (10,000 transitions), its first 10 % label mask. "
         "`n_jobs` -1 is one thread per core (the default); stage columns are seconds summed "
-        "over the threads' lanes, so with two threads they add up to more than `wall_s`.",
+        "over the threads' lanes, so with two threads they add up to more than `wall_s`. "
+        "`fit_train_s` reads 0.0 in the rows of codes 87acbdb to 9052641 and the first repeat "
+        "of 8228769 (sessions 16-21): the report looked up `fit train` while the default's "
+        "TRAIN member was `train/prior`. The fourth member of the default since session 21, "
+        "`phi_gcn/graph`, has no columns here (its stages are in `default_size.csv`).",
         "",
         *markdown_table(rows, cols),
         "",

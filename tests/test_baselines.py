@@ -166,6 +166,33 @@ def test_phi_gcn_potential_matches_a_dense_textbook_gcn(with_graph: bool) -> Non
     np.testing.assert_allclose(got, want, atol=2e-5)
 
 
+def test_gcn_sparse_product_and_its_gradient_match_the_dense_ones() -> None:
+    """The GCN's output-layer propagation (scipy's CSR product, forwards and backwards) on a
+    non-symmetric matrix with repeated entries: A v and A^T g as the dense products give
+    them, and each row summed in the entries' given order (the scatter-add's), so the result
+    equals torch's scatter-add to the bit."""
+    import torch
+
+    from rewardprop.baselines.semi import _SparseProduct
+
+    rng = np.random.default_rng(3)
+    n, nnz = 30, 200
+    rows, cols = rng.integers(0, n, nnz), rng.integers(0, n, nnz)
+    vals = rng.random(nnz)
+    dense = np.zeros((n, n), dtype=np.float32)
+    np.add.at(dense, (rows, cols), vals.astype(np.float32))
+    v = torch.tensor(rng.standard_normal(n), dtype=torch.float32, requires_grad=True)
+    g = torch.tensor(rng.standard_normal(n), dtype=torch.float32)
+    out = _SparseProduct.make(rows, cols, vals, n)(v)
+    (out * g).sum().backward()
+    np.testing.assert_allclose(out.detach().numpy(), dense @ v.detach().numpy(), rtol=1e-5)
+    assert v.grad is not None
+    np.testing.assert_allclose(v.grad.numpy(), dense.T @ g.numpy(), rtol=1e-5, atol=1e-6)
+    a_v = torch.as_tensor(vals.astype(np.float32))
+    scatter = torch.zeros(n).index_add_(0, torch.as_tensor(rows), a_v * v.detach()[cols])
+    np.testing.assert_array_equal(out.detach().numpy(), scatter.numpy())
+
+
 def test_phi_gcn_refuses_a_graph_over_other_transitions() -> None:
     import scipy.sparse
 
