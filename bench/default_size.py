@@ -131,7 +131,7 @@ def main() -> None:
             row = run_one(task, n, args.ratio, args.seed)
             table.append(row)
             print(row, flush=True)
-    report(table.rows(), "python bench/default_size.py " + " ".join(sys.argv[1:]))
+    report(table.read(), "python bench/default_size.py " + " ".join(sys.argv[1:]))
 
 
 if __name__ == "__main__":

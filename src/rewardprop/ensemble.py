@@ -102,8 +102,9 @@ DEFAULT_MEMBERS = ("train/prior", "mlp", "phi_gcn", "phi_gcn/graph")
 #: is fitted alone
 MIN_LABELS = 30
 #: above this many transitions the first member is fitted alone: the stack's cost grows about
-#: linearly (dmc/cheetah-run: 35 s at 20k, 77 s at 40k on 2 cores, so about 95 s here;
-#: ``bench/results/default_accuracy.md``), while TRAIN alone meets the 1M scale limits
+#: linearly (dmc/cheetah-run, 10 % labels, 2 cores, the four members of session 21: 130.7 s
+#: at 40k, 97.5 s at 50k, where TRAIN's fold fits took 93.8 s and 18.2 s of lane time;
+#: ``bench/results/default_size.md``), while TRAIN alone meets the 1M scale limits
 MAX_TRANSITIONS = 50_000
 #: a TRAIN fold fit whose final solve needed the direct factorisation of more than this many
 #: unknowns gets no extra solves, each of which would factorise again (humanoid-run at 10k:
