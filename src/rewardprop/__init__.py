@@ -26,7 +26,8 @@ if TYPE_CHECKING:
 
 __version__ = "0.1.0"
 #: the reward-inference method recommended by default (a name for ``make_method``): TRAIN,
-#: the MLP and Phi_GCN combined per dataset by out-of-fold error (``rewardprop.ensemble``)
+#: the MLP and Phi_GCN (over the trajectory edges, and over TRAIN's learned graph) combined
+#: per dataset by out-of-fold error (``rewardprop.ensemble``)
 DEFAULT_METHOD = "stack"
 __all__ = ["DEFAULT_METHOD", "FactorSpec", "RewardPropagator", "Transitions", "__version__"]
 

@@ -209,9 +209,9 @@ NextObsOpt = Annotated[
 MethodOpt = Annotated[
     str,
     typer.Option(
-        help="stack (the default: TRAIN, the MLP and Phi_GCN combined per dataset by "
-        "held-out error), train (the paper's TRAIN alone) or a baseline: knn, mlp, "
-        "gaussian_lp, zero, tgr, phi_gcn"
+        help="stack (the default: TRAIN, the MLP and Phi_GCN, over the trajectory and over "
+        "TRAIN's graph, combined per dataset by held-out error), train (the paper's TRAIN "
+        "alone) or a baseline: knn, mlp, gaussian_lp, zero, tgr, phi_gcn"
     ),
 ]
 PolicyDeviceOpt = Annotated[str, typer.Option(help="cpu, auto, cuda or cuda:N")]
