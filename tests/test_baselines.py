@@ -173,7 +173,7 @@ def test_gcn_sparse_product_and_its_gradient_match_the_dense_ones() -> None:
     equals torch's scatter-add to the bit."""
     import torch
 
-    from rewardprop.baselines.semi import _SparseProduct
+    from rewardprop.baselines.semi import sparse_product
 
     rng = np.random.default_rng(3)
     n, nnz = 30, 200
@@ -183,7 +183,7 @@ def test_gcn_sparse_product_and_its_gradient_match_the_dense_ones() -> None:
     np.add.at(dense, (rows, cols), vals.astype(np.float32))
     v = torch.tensor(rng.standard_normal(n), dtype=torch.float32, requires_grad=True)
     g = torch.tensor(rng.standard_normal(n), dtype=torch.float32)
-    out = _SparseProduct.make(rows, cols, vals, n)(v)
+    out = sparse_product(rows, cols, vals, n)(v)
     (out * g).sum().backward()
     np.testing.assert_allclose(out.detach().numpy(), dense @ v.detach().numpy(), rtol=1e-5)
     assert v.grad is not None

@@ -257,7 +257,7 @@ def gcn_potential(
     # to the trajectory edges has about 650k) it took 2.4 ms per forward and backward where
     # torch's gather and scatter-add took 17 ms and torch's CSR product 80 ms; scipy releases
     # the GIL, so the stack's threads still run side by side
-    propagate = _SparseProduct.make(i, j, vals, n)
+    propagate = sparse_product(i, j, vals, n)
     with TORCH_RNG_LOCK:
         torch.manual_seed(seed)
         w1 = torch.nn.Linear(X.shape[1], hidden)
@@ -298,28 +298,27 @@ def _ordered_csr(rows: np.ndarray, cols: np.ndarray, vals: np.ndarray, n: int) -
     )
 
 
-class _SparseProduct:
+def sparse_product(
+    rows: np.ndarray, cols: np.ndarray, vals: np.ndarray, n: int
+) -> Callable[[Any], Any]:
     """``v -> A v`` for a fixed sparse A, given by its entries, and a 1-D float32 torch
     tensor v, with its gradient ``g -> A^T g``: the GCN's output layer on the CPU."""
+    import torch
 
-    @staticmethod
-    def make(rows: np.ndarray, cols: np.ndarray, vals: np.ndarray, n: int) -> Callable[[Any], Any]:
-        import torch
+    A = _ordered_csr(rows, cols, vals, n)
+    At = _ordered_csr(cols, rows, vals, n)
 
-        A = _ordered_csr(rows, cols, vals, n)
-        At = _ordered_csr(cols, rows, vals, n)
+    class Product(torch.autograd.Function):
+        @staticmethod
+        def forward(ctx: Any, v: torch.Tensor) -> torch.Tensor:
+            return torch.from_numpy(np.asarray(A @ v.detach().numpy(), dtype=np.float32))
 
-        class Product(torch.autograd.Function):
-            @staticmethod
-            def forward(ctx: Any, v: torch.Tensor) -> torch.Tensor:
-                return torch.from_numpy(np.asarray(A @ v.detach().numpy(), dtype=np.float32))
+        @staticmethod
+        def backward(ctx: Any, grad: torch.Tensor) -> torch.Tensor:
+            return torch.from_numpy(np.asarray(At @ grad.numpy(), dtype=np.float32))
 
-            @staticmethod
-            def backward(ctx: Any, grad: torch.Tensor) -> torch.Tensor:
-                return torch.from_numpy(np.asarray(At @ grad.numpy(), dtype=np.float32))
-
-        apply: Callable[[Any], Any] = Product.apply
-        return apply
+    apply: Callable[[Any], Any] = Product.apply
+    return apply
 
 
 def _joined_adjacency(
