@@ -105,8 +105,16 @@ def make_input(task: str, z: int, ratio: float, mask: int) -> None:
     np.savez(truth, **hidden)
 
 
-def run_one(task: str, z: int, ratio: float, mask: int, method: str) -> dict[str, Any]:
-    """In a fresh process: read, fit, write, then score against the hidden rewards."""
+def run_one(
+    task: str,
+    z: int,
+    ratio: float,
+    mask: int,
+    method: str,
+    methods: dict[str, tuple[str, dict[str, Any]]] = METHODS,
+) -> dict[str, Any]:
+    """In a fresh process: read, fit, write, then score against the hidden rewards
+    (``methods``: the method names, ``METHODS`` or an experiment's own)."""
     from rewardprop.data.io import read_dataset, write_dataset
     from rewardprop.data.mask import score_rewards
     from rewardprop.study import fit_scored
@@ -114,7 +122,7 @@ def run_one(task: str, z: int, ratio: float, mask: int, method: str) -> dict[str
     load = os.getloadavg()[0]
     code = code_version()
     src, truth_path = paths(task, z, ratio, mask)
-    name, params = METHODS[method]
+    name, params = methods[method]
     t0 = time.perf_counter()
     data = read_dataset(src)
     with warnings.catch_warnings():

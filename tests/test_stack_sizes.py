@@ -30,10 +30,10 @@ def test_beyond_the_full_stack_the_scalable_members_run(monkeypatch: pytest.Monk
     assert d["members"] == ["train/prior", "mlp"]
     assert set(d["left_out"]) == {"phi_gcn", "phi_gcn/graph"}
     assert all("240 transitions > 100" in why for why in d["left_out"].values())
-    assert "phi_gcn left out" in d["size"] and "refits of 1 seed" in d["size"]
+    assert "phi_gcn left out" in d["size"] and "mean of their fold fits" in d["size"]
     assert not any(isinstance(e, PhiGCN) for _, _, e in built)
-    # the MLP's refit is one seed: 3 fold fits and 1 refit
-    assert sum(name == "mlp" for name, _, _ in built) == 4 and est.refit_seeds_ == 1
+    # no refit: the MLP's answer is the mean of its 3 fold fits
+    assert sum(name == "mlp" for name, _, _ in built) == 3 and est.final_ == "bag"
     # chosen by held-out error among the members and the stacks, estimated nested
     assert {"train/prior", "mlp", "stack"} <= set(est.cv_mse_)
     assert est.chosen_ != "trivial" and est.choice_
@@ -48,6 +48,7 @@ def test_below_the_full_stack_nothing_changes() -> None:
     t, _ = smooth_dataset(n=240, label_ratio=0.3, seed=3)
     est = fast().fit(t)
     assert "left_out" not in est.diagnostics_ and est.refit_seeds_ == 3
+    assert est.final_ == "refit"
     assert len(est.diagnostics_["members"]) == 4
 
 
@@ -63,8 +64,13 @@ def test_the_plan_drops_the_prior_beyond_its_limit(monkeypatch: pytest.MonkeyPat
     asked = settle(StackedRewards().members, True, {"train": {"prior_weight": 0.3}})
     assert sizes.plan(asked, 2_000, 3).members[0].params["prior_weight"] == 0.3
     assert "without its prior" in got.note() and got.large
+    assert got.final == "bag" and "mean of their fold fits" in got.note()
+    # a refit asked for in place of "refit" is kept, with one seed
+    mean = sizes.plan(members, 2_000, 3, "mean")
+    assert mean.final == "mean" and mean.refit_seeds == 1 and "refits of 1 seed" in mean.note()
     small = sizes.plan(members, 500, 3)
     assert small.members == members and not small.large and small.refit_seeds == 3
+    assert small.final == "refit"
 
 
 def test_infer_says_what_the_size_left_out(

@@ -119,7 +119,8 @@ class StackedRewards(Estimator):
     final : {"bag", "refit", "mean"}, default "refit"
         The missing rewards of every member but the first TRAIN one: one more fit on every
         given reward, the mean of their K fold fits, or the mean of both
-        (``docs/decisions.md#refit-and-seeds``).
+        (``docs/decisions.md#refit-and-seeds``); ``"refit"`` is ``"bag"`` beyond
+        ``FULL_STACK_MAX`` (``stack.sizes.LARGE_FINAL``; ``final_``).
     refit_seeds : int, default 3
         The refit of every network member is the mean of this many fits, seeded
         ``random_state``, ``random_state + 1``, ... (``docs/decisions.md#refit-and-seeds``);
@@ -161,6 +162,7 @@ class StackedRewards(Estimator):
         (:func:`rewardprop.stack.nested.nested_estimate`)
     heldout_ : the nested estimate's predictions of the given rewards (``HeldOutPredictions``)
     refit_seeds_ : the refit seeds used (``refit_seeds``, fewer at large sizes)
+    final_ : the ``final`` used (``"bag"`` for ``"refit"`` at large sizes)
     chosen_ : the candidate used: a member name, ``"stack"`` or ``"stack_graph"``, or a mix of
         several (``choice_name``)
     choice_ : candidate name to its weight in the answer
@@ -295,7 +297,7 @@ class StackedRewards(Estimator):
         if reason is not None:
             fit_alone(self, t, seed, reason, started)
             return self
-        members = self._size(plan(members, len(t), int(self.refit_seeds)))
+        members = self._size(plan(members, len(t), int(self.refit_seeds), str(self.final)))
         # the members and the combination see the rewards in their unit (a power of two:
         # ordinary rewards give the same answer to the bit), so that rewards of 1e300 do
         # not overflow in a square nor rewards of 1e-300 underflow; ``given`` keeps the
@@ -340,6 +342,7 @@ class StackedRewards(Estimator):
         self.cv_mse_: dict[str, float] = {}
         self.folds_ = []
         self.refit_seeds_ = int(self.refit_seeds)
+        self.final_ = str(self.final)
         self.next_observations_ = (
             t.next_observations is not None
             if self.next_observations is None
@@ -354,6 +357,7 @@ class StackedRewards(Estimator):
     def _size(self, size: SizePlan) -> tuple[Settled, ...]:
         """The members and refit seeds for the dataset's size, and what it left out."""
         self.refit_seeds_ = size.refit_seeds
+        self.final_ = size.final
         if size.large:
             self.diagnostics_["members"] = [m.name for m in size.members]
             self.diagnostics_["left_out"] = dict(size.left_out)
@@ -368,7 +372,7 @@ class StackedRewards(Estimator):
             refits = submit_refits(
                 run.members, run.t, pool, run.seed, int(self.refit_seeds_),
                 run.graph_member, cf.graphs,
-            ) if self.final != "bag" else Refits([], [], lambda: [])  # fmt: skip
+            ) if self.final_ != "bag" else Refits([], [], lambda: [])  # fmt: skip
             record_fold_fits(run, self.diagnostics_, int(self.train_subfolds))
             self.member_labels_seen_ = cf.labels_seen
             self.oof_ = cf.oof[:, run.lab]
@@ -445,7 +449,7 @@ class StackedRewards(Estimator):
         for m, name, full, fit_s in refit_means(refits, refitted, miss):
             if keep_all or self._uses(combiner, m):
                 bag = run.bag
-                bag[m, miss] = full if self.final == "refit" else 0.5 * (bag[m, miss] + full)
+                bag[m, miss] = full if self.final_ == "refit" else 0.5 * (bag[m, miss] + full)
             seconds[f"refit {name}"] = fit_s
         self._new_pairs, weights = keep_predictors(combiner, gm, run.cf, refits, refitted, run.bag)
         if weights:

@@ -1,14 +1,15 @@
-"""The stack at large sizes: which members run beyond ``FULL_STACK_MAX`` transitions, with
-how many refit seeds, and what is left out and why.
+"""The stack at large sizes: which members run beyond ``FULL_STACK_MAX`` transitions, how
+their answer at the missing rewards is made, and what is left out and why.
 
 Up to ``FULL_STACK_MAX`` every member runs as given. Beyond it the stack still cross-fits,
 chooses by out-of-fold error and reports its nested estimate, but only with the members
 whose cost grows with the labels or linearly with a sparse graph: TRAIN (its neighbour
 search, learning on the labels and sparse solves) and the MLP (minibatches of the labelled
 pairs). A network trained full-batch on every transition each epoch (Phi_GCN, TGR) is left
-out, with the reason in ``diagnostics_["left_out"]``; the refits are the mean of fewer seeds;
-TRAIN beyond ``ALONE_PRIOR_MAX`` solves without its prior, as it does alone. The reasons and
-the measurements: ``docs/decisions.md#size-limits``.
+out, with the reason in ``diagnostics_["left_out"]``; a network's answer at the missing
+rewards is the mean of its fold fits (``final="bag"``) instead of a refit; TRAIN beyond
+``ALONE_PRIOR_MAX`` solves without its prior, as it does alone. The reasons and the
+measurements: ``docs/decisions.md#size-limits``.
 """
 
 from __future__ import annotations
@@ -31,6 +32,10 @@ WHOLE_DATA_NETWORKS: tuple[type, ...] = (PhiGCN, TGR)
 #: with that many labels one seed's variance is small against the fit's cost
 #: (``docs/decisions.md#size-limits``)
 LARGE_REFIT_SEEDS = 1
+#: beyond ``FULL_STACK_MAX`` a ``final="refit"`` stack answers with the mean of the networks'
+#: fold fits instead: the same accuracy as a one-seed refit at 100k, for less time, and the
+#: answer is the fits that the nested estimate scores (``docs/decisions.md#size-limits``)
+LARGE_FINAL = "bag"
 
 
 @dataclass(frozen=True)
@@ -40,6 +45,7 @@ class SizePlan:
 
     members: tuple[Settled, ...]
     refit_seeds: int
+    final: str
     large: bool = False
     left_out: dict[str, str] = field(default_factory=dict)
     notes: dict[str, str] = field(default_factory=dict)
@@ -51,11 +57,12 @@ class SizePlan:
         return "; ".join(parts)
 
 
-def plan(members: Sequence[Settled], n: int, refit_seeds: int) -> SizePlan:
-    """The stack's members and refit seeds for ``n`` transitions (module docstring)."""
+def plan(members: Sequence[Settled], n: int, refit_seeds: int, final: str = "refit") -> SizePlan:
+    """The stack's members, refit seeds and ``final`` for ``n`` transitions (module
+    docstring)."""
     full_max = FULL_STACK_MAX
     if n <= full_max:
-        return SizePlan(tuple(members), int(refit_seeds))
+        return SizePlan(tuple(members), int(refit_seeds), final)
     kept: list[Settled] = []
     left: dict[str, str] = {}
     notes: dict[str, str] = {}
@@ -78,6 +85,11 @@ def plan(members: Sequence[Settled], n: int, refit_seeds: int) -> SizePlan:
         kept.append(members[0])
         left.pop(members[0].name)
     seeds = min(int(refit_seeds), LARGE_REFIT_SEEDS)
-    if seeds < int(refit_seeds):
+    if final == "refit" and LARGE_FINAL != "refit":
+        final = LARGE_FINAL
+        notes["final"] = (
+            f"the networks' answer the mean of their fold fits beyond {full_max:,} transitions"
+        )
+    elif seeds < int(refit_seeds):
         notes["refit_seeds"] = f"refits of {seeds} seed beyond {full_max:,} transitions"
-    return SizePlan(tuple(kept), seeds, True, left, notes)
+    return SizePlan(tuple(kept), seeds, final, True, left, notes)
