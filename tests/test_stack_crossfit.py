@@ -4,6 +4,7 @@ whose answer is the mean of the rewards it is given has a closed-form out-of-fol
 from __future__ import annotations
 
 import threading
+import time
 
 import numpy as np
 import pytest
@@ -131,3 +132,54 @@ def test_one_thread_runs_the_jobs_one_after_another() -> None:
     jobs = [FitJob(MeetsAnother(), t) for _ in range(2)]
     with FitPool(1) as pool, pytest.raises(threading.BrokenBarrierError):
         pool.submit(jobs, keep_warnings=False)()
+
+
+class Holds(MeanOfGiven):
+    """A fit that records how many fits run at once (``running``, ``most``)."""
+
+    lock = threading.Lock()
+    running = 0
+    most = 0
+
+    def fit(self, t: Transitions) -> Holds:
+        with Holds.lock:
+            Holds.running += 1
+            Holds.most = max(Holds.most, Holds.running)
+        time.sleep(0.1)
+        super().fit(t)
+        with Holds.lock:
+            Holds.running -= 1
+        return self
+
+
+@pytest.mark.parametrize(("memory", "budget"), [(6, 10), (20, 10)])
+def test_fits_wait_for_each_others_memory(memory: int, budget: int) -> None:
+    """With two threads, fits whose estimated bytes together exceed the budget never run at
+    once; a fit over the budget alone still runs; the gate counts the fits that waited."""
+    t, _ = _setup()
+    Holds.running = Holds.most = 0
+    jobs = [FitJob(Holds(), t, memory) for _ in range(4)]
+    with FitPool(2, memory_budget=budget) as pool:
+        done = pool.submit(jobs, keep_warnings=False)()
+    assert len(done) == 4 and Holds.most == 1
+    assert pool.gate.peak == memory and pool.gate.used == 0 and pool.gate.waits > 0
+
+
+def test_fits_within_the_memory_budget_run_side_by_side() -> None:
+    t, _ = _setup()
+    MeetsAnother.barrier = threading.Barrier(2, timeout=20)
+    jobs = [FitJob(MeetsAnother(), t, 5) for _ in range(2)]
+    with FitPool(2, memory_budget=10) as pool:
+        pool.submit(jobs, keep_warnings=False)()
+    assert pool.gate.peak == 10 and pool.gate.waits == 0
+
+
+def test_train_fits_are_estimated_to_grow_with_size_and_columns() -> None:
+    from rewardprop import RewardPropagator
+    from rewardprop.stack.sizes import TRAIN_PRIOR_BYTES, fit_memory
+
+    t, _ = _setup()
+    plain = fit_memory(RewardPropagator(prior_weight=0.0), t)
+    assert plain == len(t) * (1_600 + 16 * (t.obs_dim + t.act_dim))
+    assert fit_memory(RewardPropagator(prior_weight=0.1), t) == plain + len(t) * TRAIN_PRIOR_BYTES
+    assert fit_memory(MeanOfGiven(), t) == 0

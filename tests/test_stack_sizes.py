@@ -85,3 +85,18 @@ def test_infer_says_what_the_size_left_out(
         "phi_gcn",
         "phi_gcn/graph",
     }
+
+
+def test_fits_that_wait_for_memory_give_the_same_answer(monkeypatch: pytest.MonkeyPatch) -> None:
+    """Where TRAIN's fold fits would not fit in memory side by side they run one after
+    another, the summary says so, and the answer is the same to the bit."""
+    import rewardprop.stack.pool as pool
+
+    t, _ = smooth_dataset(n=240, label_ratio=0.3, seed=3)
+    free = fast(n_jobs=2).fit(t)
+    monkeypatch.setattr(pool, "available_memory", lambda: 1_000)
+    tight = fast(n_jobs=2).fit(t)
+    assert "memory" not in free.diagnostics_
+    assert "fits waited for memory" in tight.diagnostics_["memory"]
+    assert tight.diagnostics_["memory"] in tight.diagnostics_["size"]
+    np.testing.assert_array_equal(tight.transduction_, free.transduction_)

@@ -21,6 +21,7 @@ from rewardprop.data.transitions import Transitions
 from rewardprop.stack.graphs import slow_graph
 from rewardprop.stack.members import Settled, is_network, is_train, on_train_graph
 from rewardprop.stack.pool import FitJob, FitPool, FitResult
+from rewardprop.stack.sizes import fit_memory
 
 F64 = npt.NDArray[np.float64]
 IntArray = npt.NDArray[np.int64]
@@ -113,7 +114,7 @@ def _submit(
     def job(k: int, m: int, s: int) -> FitJob:
         graph = None if graphs is None else graphs[k]
         est = _members.build(members[m], s, graph=graph)
-        return FitJob(est, views[k])
+        return FitJob(est, views[k], fit_memory(est, views[k]))
 
     wait_first = pool.submit([job(k, m, seed) for k, m in pairs], keep_warnings=True)
     more = [

@@ -44,7 +44,7 @@ from rewardprop.stack.members import (
     settle,
 )
 from rewardprop.stack.nested import Outer, nested_estimate, outer_choices
-from rewardprop.stack.pool import FitPool
+from rewardprop.stack.pool import MEMORY_SHARE, FitPool, MemoryGate
 from rewardprop.stack.predictors import Kept, keep_predictors, predict_pairs
 from rewardprop.stack.run import Run, record_fold_fits
 from rewardprop.stack.sizes import SizePlan, plan
@@ -383,6 +383,7 @@ class StackedRewards(Estimator):
             self._fill_bag(run, combiner, refits, resolves)
         # after the pool: while it ran, its threads held the warning hooks
         self._rewarn(cf.warnings)
+        self._memory_note(pool.gate)
         answer = self._answer(run, combiner, candidates)
         if outer:
             self.heldout_, self.validation_ = nested_estimate(
@@ -393,6 +394,18 @@ class StackedRewards(Estimator):
             self.weights_ = {**dict(zip(run.names, map(float, w), strict=True)), "intercept": b}
         self.diagnostics_["seconds"]["combine"] = time.perf_counter() - t0
         self._report(run, combiner)
+
+    def _memory_note(self, gate: MemoryGate) -> None:
+        """Say so where fits waited for each other's memory (the summary's size row)."""
+        if not gate.waits or gate.budget is None:
+            return
+        line = (
+            f"{gate.waits} fits waited for memory: TRAIN's fold fits side by side would "
+            f"exceed {gate.budget / 2**30:.1f} GiB ({MEMORY_SHARE:.0%} of the memory available)"
+        )
+        self.diagnostics_["memory"] = line
+        size = self.diagnostics_.get("size")
+        self.diagnostics_["size"] = f"{size}; {line}" if size else line
 
     def _candidates(self, run: Run) -> tuple[Combiner, list[str]]:
         """The combiner over the OOF predictions, the candidates that compete, and the

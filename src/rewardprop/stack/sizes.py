@@ -16,8 +16,10 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 from dataclasses import dataclass, field
+from typing import Any
 
 from rewardprop.baselines.semi import TGR, PhiGCN
+from rewardprop.data.transitions import Transitions
 from rewardprop.stack.alone import ALONE_PRIOR_MAX
 from rewardprop.stack.members import Settled, is_train
 
@@ -36,6 +38,28 @@ LARGE_REFIT_SEEDS = 1
 #: fold fits instead: the same accuracy as a one-seed refit at 100k, for less time, and the
 #: answer is the fits that the nested estimate scores (``docs/decisions.md#size-limits``)
 LARGE_FINAL = "bag"
+#: a TRAIN fit's estimated peak bytes per node, per feature column of a node, and for the
+#: prior's candidates per node: above the measured peaks (humanoid-run 1M with the next
+#: state, 155 columns: 3.69 GiB, against 4.1 GiB estimated; 10M without it: 20.3 GiB, 28 GiB
+#: estimated), so the pool's memory gate errs towards running fits one after another
+TRAIN_NODE_BYTES = 1_600
+TRAIN_COLUMN_BYTES = 16
+TRAIN_PRIOR_BYTES = 320
+
+
+def fit_memory(est: Any, t: Transitions) -> int:
+    """A member fit's estimated peak bytes for the pool's memory gate: TRAIN's grow with the
+    transitions and their columns; the other members' are small (0) up to the sizes where
+    they run (the MLP holds the labelled pairs)."""
+    if not is_train(est):
+        return 0
+    columns = t.obs_dim + t.act_dim
+    if est.next_observations and t.next_observations is not None:
+        columns += t.obs_dim
+    per_node = TRAIN_NODE_BYTES + TRAIN_COLUMN_BYTES * columns
+    if getattr(est, "prior_weight", 0) != 0:
+        per_node += TRAIN_PRIOR_BYTES
+    return len(t) * per_node
 
 
 @dataclass(frozen=True)
