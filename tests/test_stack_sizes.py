@@ -27,11 +27,13 @@ def test_beyond_the_full_stack_the_scalable_members_run(monkeypatch: pytest.Monk
         est = fast().fit(t)
     d = est.diagnostics_
     assert "degraded" not in d and est.alone_ is None
-    assert d["members"] == ["train/prior", "mlp"]
-    assert set(d["left_out"]) == {"phi_gcn", "phi_gcn/graph"}
-    assert all("240 transitions > 100" in why for why in d["left_out"].values())
-    assert "phi_gcn left out" in d["size"] and "mean of their fold fits" in d["size"]
-    assert not any(isinstance(e, PhiGCN) for _, _, e in built)
+    assert d["members"] == ["train/prior", "mlp", "phi_gcn"]
+    assert set(d["left_out"]) == {"phi_gcn/graph"}
+    assert "240 transitions > 100" in d["left_out"]["phi_gcn/graph"]
+    assert "phi_gcn/graph left out" in d["size"] and "mean of their fold fits" in d["size"]
+    # Phi_GCN over the trajectory edges: its three fold fits, none over TRAIN's graph
+    gcns = [e for _, _, e in built if isinstance(e, PhiGCN)]
+    assert len(gcns) == 3 and all(e.graph is None for e in gcns)
     # no refit: the MLP's answer is the mean of its 3 fold fits
     assert sum(name == "mlp" for name, _, _ in built) == 3 and est.final_ == "bag"
     # chosen by held-out error among the members and the stacks, estimated nested
@@ -58,8 +60,11 @@ def test_the_plan_drops_the_prior_beyond_its_limit(monkeypatch: pytest.MonkeyPat
     monkeypatch.setattr(sizes, "FULL_STACK_MAX", 500)
     monkeypatch.setattr(sizes, "ALONE_PRIOR_MAX", 1_000)
     assert "prior_weight" not in sizes.plan(members, 800, 3).members[0].params
+    monkeypatch.setattr(sizes, "TRAJECTORY_GCN_MAX", 1_500)
+    assert [m.name for m in sizes.plan(members, 1_500, 3).members][-1] == "phi_gcn"
     got = sizes.plan(members, 2_000, 3)
     assert [m.name for m in got.members] == ["train/prior", "mlp"]
+    assert "2,000 transitions > 1,500" in got.left_out["phi_gcn"]
     assert got.members[0].params["prior_weight"] == 0.0 and got.refit_seeds == 1
     asked = settle(StackedRewards().members, True, {"train": {"prior_weight": 0.3}})
     assert sizes.plan(asked, 2_000, 3).members[0].params["prior_weight"] == 0.3
@@ -78,6 +83,7 @@ def test_infer_says_what_the_size_left_out(
 ) -> None:
     """`infer` prints the members the size left out, with the reason, in its summary."""
     monkeypatch.setattr(sizes, "FULL_STACK_MAX", 100)
+    monkeypatch.setattr(sizes, "TRAJECTORY_GCN_MAX", 100)
     output, report = masked_infer(tmp_path, dataset)
     text = " ".join(output.split())
     assert "at this size" in text and "phi_gcn left out" in text

@@ -8,7 +8,9 @@ compared with that study's default row for the same task, size, ratio and mask.
 * ``default/bag``: the networks' answer the mean of their fold fits (``final="bag"``), run
   by this script at 4e58dc5 before it became the default there.
 * ``default/+phi_gcn``: TRAIN, the MLP and Phi_GCN (over the trajectory edges, with the
-  next state), Phi_GCN kept beyond ``FULL_STACK_MAX`` (not ``phi_gcn/graph``).
+  next state) beyond ``FULL_STACK_MAX`` (not ``phi_gcn/graph``), run at d2e103e with
+  Phi_GCN kept there by a patch of the size rules. Up to ``stack.sizes.TRAJECTORY_GCN_MAX``
+  this is the default's own plan, so the variant needs no patch.
 
 Rows are appended to ``bench/results/large_variants.csv`` as they finish; a rerun skips
 the finished ones. An experiment behind ``docs/decisions.md#size-limits``.
@@ -21,8 +23,6 @@ from __future__ import annotations
 
 import argparse
 import sys
-from collections.abc import Iterator
-from contextlib import contextmanager
 from pathlib import Path
 from typing import Any
 
@@ -39,21 +39,6 @@ VARIANTS: dict[str, tuple[str, dict[str, Any]]] = {
     "default/bag": ("stack", {"final": "bag"}),
     "default/+phi_gcn": ("stack", {"members": ("train/prior", "mlp", "phi_gcn")}),
 }
-
-
-@contextmanager
-def variant_sizes(variant: str) -> Iterator[None]:
-    """The size rules a variant changes, for the fits made inside."""
-    import rewardprop.stack.sizes as sizes
-    from rewardprop.baselines.semi import TGR
-
-    kept = sizes.WHOLE_DATA_NETWORKS
-    if variant == "default/+phi_gcn":
-        sizes.WHOLE_DATA_NETWORKS = (TGR,)
-    try:
-        yield
-    finally:
-        sizes.WHOLE_DATA_NETWORKS = kept
 
 
 def report(rows: list[dict[str, Any]]) -> None:
@@ -97,8 +82,7 @@ def main() -> None:
         if (task, z, ratio, mask, v) in done:
             continue
         make_input(task, z, ratio, mask)
-        with variant_sizes(v):
-            row = run_one(task, z, ratio, mask, v, VARIANTS)
+        row = run_one(task, z, ratio, mask, v, VARIANTS)
         table.append(row)
         print(row["task"], z, ratio, mask, v, row["mse"], row["fit_s"], flush=True)
     report(table.read())

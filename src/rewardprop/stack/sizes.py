@@ -5,8 +5,10 @@ Up to ``FULL_STACK_MAX`` every member runs as given. Beyond it the stack still c
 chooses by out-of-fold error and reports its nested estimate, but only with the members
 whose cost grows with the labels or linearly with a sparse graph: TRAIN (its neighbour
 search, learning on the labels and sparse solves) and the MLP (minibatches of the labelled
-pairs). A network trained full-batch on every transition each epoch (Phi_GCN, TGR) is left
-out, with the reason in ``diagnostics_["left_out"]``; a network's answer at the missing
+pairs), and up to ``TRAJECTORY_GCN_MAX`` Phi_GCN over the trajectory edges. A network
+trained full-batch on every transition or every learned edge each epoch (TGR, Phi_GCN over
+TRAIN's graph, Phi_GCN beyond that size) is left out, with the reason in
+``diagnostics_["left_out"]``; a network's answer at the missing
 rewards is the mean of its fold fits (``final="bag"``) instead of a refit; TRAIN beyond
 ``ALONE_PRIOR_MAX`` solves without its prior, as it does alone. The reasons and the
 measurements: ``docs/decisions.md#size-limits``.
@@ -21,15 +23,20 @@ from typing import Any
 from rewardprop.baselines.semi import TGR, PhiGCN
 from rewardprop.data.transitions import Transitions
 from rewardprop.stack.alone import ALONE_PRIOR_MAX
-from rewardprop.stack.members import Settled, is_train
+from rewardprop.stack.members import Settled, is_train, on_train_graph
 
 #: up to this many transitions the stack runs every member as given; beyond it, the
 #: members that scale (``docs/decisions.md#size-limits``)
 FULL_STACK_MAX = 50_000
 #: beyond ``FULL_STACK_MAX``, members of these classes are left out: each epoch of their
-#: full-batch training passes every transition, for a fixed number of epochs
+#: full-batch training passes every transition, for a fixed number of epochs; so is Phi_GCN
+#: over a learned graph (``phi_gcn/graph``), whose epochs pass every edge of that graph
 #: (``docs/decisions.md#size-limits``)
-WHOLE_DATA_NETWORKS: tuple[type, ...] = (PhiGCN, TGR)
+WHOLE_DATA_NETWORKS: tuple[type, ...] = (TGR,)
+#: Phi_GCN over the trajectory edges still runs up to this many transitions: at 100k it gave
+#: the default 0.96x the MSE (geometric mean of 16 runs, 0.74-1.19x) for 4-54 s more; a
+#: cost rule beyond that, each epoch passing every transition (``docs/decisions.md#size-limits``)
+TRAJECTORY_GCN_MAX = 200_000
 #: beyond ``FULL_STACK_MAX`` a network's refit is the mean of at most this many seeds:
 #: with that many labels one seed's variance is small against the fit's cost
 #: (``docs/decisions.md#size-limits``)
@@ -81,6 +88,22 @@ class SizePlan:
         return "; ".join(parts)
 
 
+def _left_out(est: Any, n: int) -> str:
+    """Why a member does not run at ``n`` transitions beyond ``FULL_STACK_MAX`` ("" where it
+    runs)."""
+    whole = "its full-batch training passes every transition each epoch"
+    if isinstance(est, WHOLE_DATA_NETWORKS):
+        return f"{n:,} transitions > {FULL_STACK_MAX:,}: {whole}"
+    if isinstance(est, PhiGCN) and (on_train_graph(est) or est.graph is not None):
+        return (
+            f"{n:,} transitions > {FULL_STACK_MAX:,}: its full-batch training passes every "
+            "edge of the learned graph each epoch"
+        )
+    if isinstance(est, PhiGCN) and n > TRAJECTORY_GCN_MAX:
+        return f"{n:,} transitions > {TRAJECTORY_GCN_MAX:,}: {whole}"
+    return ""
+
+
 def plan(members: Sequence[Settled], n: int, refit_seeds: int, final: str = "refit") -> SizePlan:
     """The stack's members, refit seeds and ``final`` for ``n`` transitions (module
     docstring)."""
@@ -92,11 +115,9 @@ def plan(members: Sequence[Settled], n: int, refit_seeds: int, final: str = "ref
     notes: dict[str, str] = {}
     for member in members:
         est = member.estimator
-        if isinstance(est, WHOLE_DATA_NETWORKS):
-            left[member.name] = (
-                f"{n:,} transitions > {full_max:,}: its full-batch training passes every "
-                "transition each epoch"
-            )
+        why = _left_out(est, n)
+        if why:
+            left[member.name] = why
             continue
         unpriored = "prior_weight" not in member.params and getattr(est, "prior_weight", 0) != 0
         if is_train(est) and n > ALONE_PRIOR_MAX and unpriored:
