@@ -176,8 +176,9 @@ def write_report(rows: list[dict[str, Any]]) -> None:
         "Each row: one fit read to write (read the masked file, fit, write the filled file), "
         "in its own process, threads as each method's default (2 cores). Cells: MSE on the "
         "hidden rewards (seconds, peak RSS); the lowest MSE in bold; `default / best` is the "
-        "default's MSE over the best method's. Seconds were measured while the machine was "
-        "shared when `load` (the 1-minute load average at the row's start) is above about 1.",
+        "default's MSE over the best method's. `load` is the 1-minute load average at the "
+        "row's start; it still counts the previous row's processes, so rows run one after "
+        "another start at about 1.5-2 on 2 cores, and above about 2.5 the machine was shared.",
         "",
         *grid(rows),
         "",
