@@ -27,9 +27,11 @@ HIDDEN_UNITS: tuple[int, ...] = (64, 64)
 #: ratios: drawer-open, cartpole-swingup, button-press and plate-slide at the paper's appendix
 #: ratios; the others at 10 %, the ratio of most of those four. The oracle check (CRR on the
 #: true rewards, the first seed, before any other method runs) keeps the first
-#: :data:`STUDY_TASKS` of them whose oracle learned (:func:`oracle_learned`). Its seed-0 runs
-#: left out walker-walk (117 against the data's mean of 301), door-open (472, success 0) and
-#: hammer (434, success 0); they stay in the list so the check's rows explain the choice.
+#: :data:`STUDY_TASKS` of them whose oracle learned (:func:`oracle_learned`). At the study's
+#: protocol the first 14 gave 7 (drawer-open, cartpole-swingup, button-press, plate-slide,
+#: window-open, sweep-into, push); the last three, Meta-World tasks with scripted experts,
+#: were appended after that check, in this order, before any of their runs, for the eighth.
+#: The tasks the check left out stay in the list so its rows explain the choice.
 CANDIDATES: dict[str, float] = {
     "metaworld/drawer-open-v3": 0.10,
     "dmc/cartpole-swingup": 0.10,
@@ -45,15 +47,29 @@ CANDIDATES: dict[str, float] = {
     "metaworld/coffee-button-v3": 0.10,
     "metaworld/push-v3": 0.10,
     "metaworld/reach-v3": 0.10,
+    "metaworld/drawer-close-v3": 0.10,
+    "metaworld/faucet-open-v3": 0.10,
+    "metaworld/handle-press-v3": 0.10,
 }
 #: Tasks the study ranks the rewards on (the first this many candidates the oracle learned).
 STUDY_TASKS = 8
-#: The candidates whose oracle check has failed (from their seed-0 rows in policy.csv).
+#: The candidates whose oracle check has failed at the study's protocol (seed-0 rows in
+#: policy.csv).
 PROBES: dict[str, float] = {
-    t: CANDIDATES[t] for t in ("dmc/walker-walk", "metaworld/door-open-v3", "metaworld/hammer-v3")
+    t: CANDIDATES[t]
+    for t in (
+        "dmc/walker-walk",
+        "metaworld/door-open-v3",
+        "metaworld/hammer-v3",
+        "dmc/cheetah-run",
+        "dmc/fish-swim",
+        "metaworld/coffee-button-v3",
+        "metaworld/reach-v3",
+    )
 }
-#: The tasks whose oracle check has passed, from the rows in policy.csv; the study adds to
-#: them, in :data:`CANDIDATES` order, until it has :data:`STUDY_TASKS`.
+#: The tasks whose oracle check has passed at the study's protocol, from the rows in
+#: policy.csv; the study adds to them, in :data:`CANDIDATES` order, until it has
+#: :data:`STUDY_TASKS`.
 TASKS: dict[str, float] = {
     t: CANDIDATES[t]
     for t in (
@@ -61,6 +77,9 @@ TASKS: dict[str, float] = {
         "dmc/cartpole-swingup",
         "metaworld/button-press-v3",
         "metaworld/plate-slide-v3",
+        "metaworld/window-open-v3",
+        "metaworld/sweep-into-v3",
+        "metaworld/push-v3",
     )
 }
 LABEL_RATIOS: dict[str, float] = CANDIDATES
