@@ -23,7 +23,7 @@ from typing import Any
 from rewardprop.baselines.semi import TGR, PhiGCN
 from rewardprop.data.transitions import Transitions
 from rewardprop.stack.alone import ALONE_PRIOR_MAX
-from rewardprop.stack.members import Settled, is_train, on_train_graph
+from rewardprop.stack.members import Settled, is_train
 
 #: up to this many transitions the stack runs every member as given; beyond it, the
 #: members that scale (``docs/decisions.md#size-limits``)
@@ -94,7 +94,7 @@ def _left_out(est: Any, n: int) -> str:
     whole = "its full-batch training passes every transition each epoch"
     if isinstance(est, WHOLE_DATA_NETWORKS):
         return f"{n:,} transitions > {FULL_STACK_MAX:,}: {whole}"
-    if isinstance(est, PhiGCN) and (on_train_graph(est) or est.graph is not None):
+    if isinstance(est, PhiGCN) and est.graph is not None:  # TRAIN_GRAPH or a given one
         return (
             f"{n:,} transitions > {FULL_STACK_MAX:,}: its full-batch training passes every "
             "edge of the learned graph each epoch"
