@@ -27,6 +27,9 @@ F64 = st.F64
 TAUS = np.linspace(-0.5, 1.5, 81)
 #: the thresholds the profile table shows
 TABLE_TAUS = (0.0, 0.5, 0.75, 1.0)
+#: the fewest runs per task of both methods for a verdict between them: with one run per
+#: task the stratified bootstrap has nothing to resample and every interval is one point
+MIN_RUNS_PER_TASK = 2
 PLOTS = {
     "iqm": "policy_iqm.png",
     "improvement": "policy_improvement.png",
@@ -62,6 +65,10 @@ class Aggregate:
     @property
     def runs(self) -> int:
         return sum(len(v) for s in self.scores.values() for v in s)
+
+    def fewest(self, method: str) -> int:
+        """The fewest runs of ``method`` on one aggregated task."""
+        return min(len(v) for v in self.scores[method])
 
 
 def normalise(
@@ -131,9 +138,19 @@ def tables(agg: Aggregate, results: Path) -> list[str]:
     if not agg.scores:
         return ["No method has runs on every aggregated task yet."]
     methods = list(agg.scores)
+    thin = [label(m) for m in methods if agg.fewest(m) < MIN_RUNS_PER_TASK]
     lines = [
         f"Aggregated tasks ({len(agg.tasks)}): {', '.join(agg.tasks)}; {agg.runs} runs.",
         "",
+        *(
+            [
+                f"One run per task for {', '.join(thin)}: the bootstrap has nothing to "
+                "resample there, so those intervals are points, not uncertainty.",
+                "",
+            ]
+            if thin
+            else []
+        ),
         "| rewards | IQM [95 % CI] | runs |",
         "|---|---|---|",
         *(
@@ -190,7 +207,10 @@ def _plots(agg: Aggregate, results: Path) -> None:
     )
 
 
-def _standing(e: tuple[float, float, float]) -> str:
+def _standing(e: tuple[float, float, float], runs: int = MIN_RUNS_PER_TASK) -> str:
+    """The verdict of one pair from its interval, given the fewest runs per task of the two."""
+    if runs < MIN_RUNS_PER_TASK:
+        return "too few runs"
     if e[1] > 0.5:
         return "better"
     if e[2] < 0.5:
@@ -202,7 +222,8 @@ def verdict(agg: Aggregate) -> list[str]:
     """Per contender: its IQM against the oracle's, and where it stands against every rival.
 
     Against a rival a contender is ``better`` when the 95 % interval of P(contender > rival)
-    lies above 0.5, ``worse`` when below, else ``not separated``.
+    lies above 0.5, ``worse`` when below, else ``not separated``; ``too few runs`` while
+    either has fewer than :data:`MIN_RUNS_PER_TASK` runs on some aggregated task.
     """
     contenders = [c for c in CONTENDERS if c in agg.scores]
     if not contenders:
@@ -210,25 +231,27 @@ def verdict(agg: Aggregate) -> list[str]:
     rivals = [r for r in agg.scores if r in RIVALS or r == "oracle"]
     out = [
         "Rule: against each rival a contender is *better* when the 95 % interval of "
-        "P(contender > rival) lies above 0.5, *worse* when below, *not separated* otherwise.",
+        "P(contender > rival) lies above 0.5, *worse* when below, *not separated* otherwise; "
+        f"*too few runs* while either has fewer than {MIN_RUNS_PER_TASK} runs on a task.",
         "",
         "| rewards | IQM [95 % CI] | " + " | ".join(f"vs {label(r)}" for r in rivals) + " |",
         "|---|---|" + "---|" * len(rivals),
     ]
     summary = []
     for c in contenders:
-        cells = [f"{_standing(agg.improvement[(c, r)])} ({_ci(agg.improvement[(c, r)])})"
-                 for r in rivals]  # fmt: skip
+        standing = {
+            r: _standing(agg.improvement[(c, r)], min(agg.fewest(c), agg.fewest(r))) for r in rivals
+        }
+        cells = [f"{standing[r]} ({_ci(agg.improvement[(c, r)])})" for r in rivals]
         out.append(f"| {label(c)} | {_ci(agg.iqm[c])} | " + " | ".join(cells) + " |")
-        kinds = {k: [label(r) for r in rivals if _standing(agg.improvement[(c, r)]) == k]
-                 for k in ("better", "worse", "not separated")}  # fmt: skip
+        kinds = {k: [label(r) for r in rivals if standing[r] == k]
+                 for k in ("better", "worse", "not separated", "too few runs")}  # fmt: skip
         text = f"{label(c)}: IQM {_ci(agg.iqm[c])} of the oracle's improvement over the data"
         for k, names in kinds.items():
             if names:
-                text += (
-                    f"; {k} than {', '.join(names)}"
-                    if k != "not separated"
-                    else (f"; not separated from {', '.join(names)}")
-                )
+                text += {
+                    "not separated": f"; not separated from {', '.join(names)}",
+                    "too few runs": f"; too few runs to compare with {', '.join(names)}",
+                }.get(k, f"; {k} than {', '.join(names)}")
         summary.append(text + ".")
     return [*summary, "", *out]

@@ -248,6 +248,13 @@ def test_aggregate_and_verdict_from_rows(tmp_path: Path) -> None:
         f"{rewardprop.DEFAULT_METHOD} (default): IQM" in text
         and "not separated from oracle" in text
     )
+    # one run per task: every bootstrap interval is a point, so no verdict is drawn
+    one = {k: v[:1] for k, v in by.items() if k[0] in tasks[:2]}
+    thin = estimate(normalise(one, refs, tasks[:2], ["oracle", "bc", "train"]))
+    assert thin.improvement[("train", "bc")] == (1.0, 1.0, 1.0)
+    thin_text = "\n".join(verdict(thin))
+    assert "too few runs to compare with oracle, bc" in thin_text
+    assert "better (" not in thin_text and "worse (" not in thin_text
     # closed forms: IQM trims a quarter from each end; P(X > Y) counts ties half
     assert st.iqm(np.arange(8.0)) == pytest.approx(3.5)
     x, y = [np.array([1.0, 2.0])], [np.array([2.0, 0.0])]
