@@ -79,21 +79,34 @@ def _spawn(args: list[str], cwd: Path, **kw: object) -> subprocess.Popen[bytes]:
 @pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGHUP])
 def test_sigterm_and_sighup_while_staged_leave_nothing(tmp_path: Path, sig: int) -> None:
     """The signal lands the instant the staged output appears (the moment the issue met):
-    one line, exit 128 + the signal, no OUT, no report, no temporary folder."""
+    one line, exit 128 + the signal, no OUT, no report, no temporary folder. On a loaded
+    machine the run can finish its outputs between the test seeing the staged file and the
+    signal: then it must have exited 0 with both outputs whole, and the test tries again,
+    until the signal lands while staged (at most ``tries`` runs)."""
     t, _ = smooth_dataset(n=20_000, obs_dim=12, label_ratio=0.1, seed=5)
     write_dataset(t, tmp_path / "big.npz")
-    proc = _spawn(["infer", "big.npz", "o.npz", "--k", "8", "--report", "r.json"], tmp_path)
-    deadline = time.monotonic() + 240
-    while not any(p.name.startswith(".o.npz.") for p in tmp_path.iterdir()):
-        assert proc.poll() is None and time.monotonic() < deadline
-        time.sleep(0.001)
-    proc.send_signal(sig)
-    _, err = proc.communicate(timeout=120)
-    text = err.decode()
-    assert proc.returncode == 128 + sig, text
-    assert "Traceback" not in text
-    assert f"terminated by {signal.Signals(sig).name}" in text
-    assert sorted(p.name for p in tmp_path.iterdir()) == ["big.npz"]
+    tries = 5
+    for _ in range(tries):
+        proc = _spawn(["infer", "big.npz", "o.npz", "--k", "8", "--report", "r.json"], tmp_path)
+        deadline = time.monotonic() + 240
+        while not any(p.name.startswith(".o.npz.") for p in tmp_path.iterdir()):
+            assert proc.poll() is None and time.monotonic() < deadline
+            time.sleep(0.001)
+        proc.send_signal(sig)
+        _, err = proc.communicate(timeout=120)
+        text = err.decode()
+        if proc.returncode == 0:  # the signal came after the run had finished
+            assert sorted(p.name for p in tmp_path.iterdir()) == ["big.npz", "o.npz", "r.json"]
+            assert len(read_dataset(tmp_path / "o.npz")) == len(t)
+            (tmp_path / "o.npz").unlink()
+            (tmp_path / "r.json").unlink()
+            continue
+        assert proc.returncode == 128 + sig, text
+        assert "Traceback" not in text
+        assert f"terminated by {signal.Signals(sig).name}" in text
+        assert sorted(p.name for p in tmp_path.iterdir()) == ["big.npz"]
+        return
+    pytest.fail(f"the signal never landed while the output was staged in {tries} runs")
 
 
 def test_an_error_in_a_log_is_one_line(tmp_path: Path) -> None:
