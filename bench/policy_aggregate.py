@@ -207,7 +207,7 @@ def _plots(agg: Aggregate, results: Path) -> None:
     )
 
 
-def _standing(e: tuple[float, float, float], runs: int = MIN_RUNS_PER_TASK) -> str:
+def _standing(e: tuple[float, float, float], runs: int) -> str:
     """The verdict of one pair from its interval, given the fewest runs per task of the two."""
     if runs < MIN_RUNS_PER_TASK:
         return "too few runs"

@@ -24,7 +24,7 @@ from typing import Any
 import numpy as np
 
 from common import DATA, STUDY_TRANSITIONS, machine_facts, markdown_table, study_dataset
-from policy_config import BEHAVIOUR, HIDDEN_UNITS, TASKS
+from policy_config import BEHAVIOUR, CANDIDATES, HIDDEN_UNITS
 from runner import CsvTable
 
 RESULTS = Path(__file__).parent / "results"
@@ -242,7 +242,7 @@ def run_speed(args: argparse.Namespace) -> None:
 
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    ap.add_argument("--tasks", nargs="+", default=list(TASKS)[:2])
+    ap.add_argument("--tasks", nargs="+", default=list(CANDIDATES)[:2])
     ap.add_argument("--algos", nargs="+", default=["crr", "bc"], choices=["crr", "bc"])
     ap.add_argument("--steps", type=int, default=40_000)
     ap.add_argument("--eval-every", type=int, default=2_500)

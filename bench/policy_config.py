@@ -53,35 +53,6 @@ CANDIDATES: dict[str, float] = {
 }
 #: Tasks the study ranks the rewards on (the first this many candidates the oracle learned).
 STUDY_TASKS = 8
-#: The candidates whose oracle check has failed at the study's protocol (seed-0 rows in
-#: policy.csv).
-PROBES: dict[str, float] = {
-    t: CANDIDATES[t]
-    for t in (
-        "dmc/walker-walk",
-        "metaworld/door-open-v3",
-        "metaworld/hammer-v3",
-        "dmc/cheetah-run",
-        "dmc/fish-swim",
-        "metaworld/coffee-button-v3",
-        "metaworld/reach-v3",
-    )
-}
-#: The tasks whose oracle check has passed at the study's protocol, from the rows in
-#: policy.csv; the study adds to them, in :data:`CANDIDATES` order, until it has
-#: :data:`STUDY_TASKS`.
-TASKS: dict[str, float] = {
-    t: CANDIDATES[t]
-    for t in (
-        "metaworld/drawer-open-v3",
-        "dmc/cartpole-swingup",
-        "metaworld/button-press-v3",
-        "metaworld/plate-slide-v3",
-        "metaworld/window-open-v3",
-        "metaworld/sweep-into-v3",
-        "metaworld/push-v3",
-    )
-}
 LABEL_RATIOS: dict[str, float] = CANDIDATES
 #: The seeds of the study (the first is the oracle check's).
 SEEDS: tuple[int, ...] = (0, 1, 2, 3, 4)
